@@ -125,10 +125,31 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     return 0
 
 
+class _FixedFps(dict):
+    """One frame rate for every sequence (``evaluate --fps``)."""
+
+    def __init__(self, fps: float):
+        super().__init__()
+        self.fps = fps
+
+    def get(self, key, default=None):
+        return self.fps
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from core.evaluation import evaluate_paths, format_report
 
-    report = evaluate_paths([Path(p) for p in args.results], Path(args.annotations))
+    fps: dict[str, float] = {}
+    if args.data:
+        from core.formats import read_sequence_meta
+
+        for pkg in find_packages(Path(args.data)):
+            if (pkg / "sequence.json").is_file():
+                meta = read_sequence_meta(pkg / "sequence.json")
+                fps[meta.id] = meta.fps
+    if args.fps:
+        fps = _FixedFps(args.fps)
+    report = evaluate_paths([Path(p) for p in args.results], Path(args.annotations), fps)
     if args.json:
         import json
 
@@ -202,6 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", nargs="+", required=True)
     p.add_argument("--annotations", required=True)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--data", default=None, help="the packages, to read each sequence's fps for delays in ms")
+    p.add_argument("--fps", type=float, default=None, help="frame rate for delays in ms (default: from --data, else the paper's)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("experiment", help="reproduce a paper's experiment and write docs/results/<scenario>.md")
