@@ -1,0 +1,175 @@
+"""Hand detection and tracking (Li et al. II-A) on small synthetic images drawn here."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand
+from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs, to_chroma
+
+W, H = 320, 240
+SKIN_BGR = (120, 150, 205)  # a light skin tone
+DARK_SKIN_BGR = (60, 85, 130)  # a darker skin tone
+
+
+def textured_background(seed: int) -> np.ndarray:
+    """A greenish-grey table: strong brightness texture, mild colour variation."""
+    rng = np.random.default_rng(seed)
+    luma = cv2.resize(rng.uniform(-1, 1, (12, 16)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    tint = cv2.resize(rng.uniform(-1, 1, (6, 8, 3)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    base = np.array([110, 125, 100], np.float32)
+    img = base + 50 * luma[..., None] + 10 * tint
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def hand_path(n: int) -> np.ndarray:
+    t = np.arange(n)
+    return np.stack([90 + 140 * (0.5 - 0.5 * np.cos(t / n * 2 * np.pi)), 110 + 40 * np.sin(t / n * 3 * np.pi)], axis=1)
+
+
+def draw_scene(bg, hand_xy, skin=SKIN_BGR, distractor_xy=(250, 60), occluder=None, gain=1.0, noise_seed=None):
+    img = bg.copy()
+    # forearm from the bottom border to the hand
+    x, y = float(hand_xy[0]), float(hand_xy[1])
+    elbow = (int(x - 30), H + 5)
+    cv2.line(img, elbow, (int(round(x)), int(round(y))), skin, 18)
+    cv2.circle(img, (int(round(x)), int(round(y))), 14, skin, -1)
+    if distractor_xy is not None:
+        cv2.circle(img, distractor_xy, 15, skin, -1)
+    if occluder is not None:
+        x0, y0, x1, y1 = occluder
+        cv2.rectangle(img, (x0, y0), (x1, y1), (90, 60, 40), -1)
+    if gain != 1.0:
+        img = np.clip(img.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+    if noise_seed is not None:
+        rng = np.random.default_rng(noise_seed)
+        img = np.clip(img.astype(np.int16) + rng.normal(0, 3, img.shape).astype(np.int16), 0, 255).astype(np.uint8)
+    return img
+
+
+def test_skin_mask_finds_skin_not_table():
+    bg = textured_background(0)
+    img = draw_scene(bg, (150, 120), distractor_xy=None)
+    mask = clean_mask(AdaptiveSkinModel().mask(img))
+    truth = np.zeros((H, W), np.uint8)
+    cv2.circle(truth, (150, 120), 14, 255, -1)
+    hit = (mask[truth > 0] > 0).mean()
+    false = (mask[(truth == 0)] > 0).mean()
+    assert hit > 0.95
+    # the forearm is skin as well; everything else should not be
+    arm = np.zeros((H, W), np.uint8)
+    cv2.line(arm, (120, H + 5), (150, 120), 255, 22)
+    assert (mask[(truth == 0) & (arm == 0)] > 0).mean() < 0.002
+    assert false < 0.05
+
+
+def test_skin_model_adapts_to_other_tone_and_lighting():
+    model = AdaptiveSkinModel()
+    px = np.tile(np.array(DARK_SKIN_BGR, np.uint8), (400, 1))
+    rng = np.random.default_rng(1)
+    px = np.clip(px + rng.normal(0, 2, px.shape), 0, 255).astype(np.uint8)
+    before = model.mahalanobis2(to_chroma(px[:1]))[0]
+    for _ in range(30):
+        model.adapt(px)
+    after = model.mahalanobis2(to_chroma(px[:1]))[0]
+    assert after < before
+    assert np.allclose(model.mean, to_chroma(px).mean(axis=0), atol=1.0)
+    with pytest.raises(ValueError, match="learning_rate"):
+        AdaptiveSkinModel(learning_rate=0.0)
+
+
+def test_locate_hand_takes_the_free_end_of_the_arm_blob():
+    bg = textured_background(2)
+    img = draw_scene(bg, (160, 100), distractor_xy=None)
+    mask = clean_mask(AdaptiveSkinModel().mask(img))
+    labels, blobs = find_blobs(mask, 30)
+    p = locate_hand(labels, blobs[0], (H, W), HandTrackerConfig())
+    assert np.linalg.norm(p - [160, 100]) < 6.0
+    assert np.linalg.norm(blobs[0].centroid - [160, 100]) > 15.0  # the plain centroid would be off
+
+
+def run_tracker(frames):
+    tr = HandTracker(W, H)
+    return [tr.step(f) for f in frames]
+
+
+def test_tracker_follows_hand_ignores_distractor_and_survives_occlusion():
+    n = 60
+    bg = textured_background(3)
+    path = hand_path(n)
+    occl = range(30, 35)  # a 5-frame occlusion of the hand
+    frames = []
+    for i in range(n):
+        occ = None
+        if i in occl:
+            x, y = path[i]
+            occ = (int(x) - 30, int(y) - 30, int(x) + 30, int(y) + 30)
+        frames.append(draw_scene(bg, path[i], occluder=occ, noise_seed=i))
+    obs = run_tracker(frames)
+    # acquired early (after the confirmation frames), on the moving hand, never on the distractor
+    first = next(i for i, o in enumerate(obs) if o.xy is not None)
+    assert first <= 5
+    errs = [np.linalg.norm(np.subtract(o.xy, path[i])) for i, o in enumerate(obs) if o.xy is not None and i not in occl]
+    assert np.median(errs) < 3.0
+    assert max(errs) < 8.0
+    # never closer to the distractor than to the hand
+    assert all(np.linalg.norm(np.subtract(o.xy, (250, 60))) > np.linalg.norm(np.subtract(o.xy, path[i]))
+               for i, o in enumerate(obs) if o.xy is not None)
+    assert [obs[i].status for i in occl] == [TrackStatus.OCCLUDED] * 5
+    assert obs[occl[-1] + 1].status == TrackStatus.REFOUND
+    assert obs[occl[-1] + 2].status == TrackStatus.TRACKING
+    kept = sum(o.measured for i, o in enumerate(obs[first:], first) if i not in occl)
+    assert kept == n - first - len(occl)
+
+
+def test_distractor_next_to_the_path_does_not_steal_the_track():
+    """The hand passes close to a still skin-coloured blob and then leaves the image."""
+    n = 50
+    bg = textured_background(4)
+    xs = np.linspace(60, 250, n)
+    path = np.stack([xs, np.full(n, 120.0)], axis=1)
+    frames = [draw_scene(bg, path[i], distractor_xy=(200, 70), noise_seed=i) for i in range(n)]
+    obs = run_tracker(frames)
+    for i, o in enumerate(obs):
+        if o.xy is not None:
+            assert np.linalg.norm(np.subtract(o.xy, path[i])) < 8.0, f"frame {i}: {o.xy} vs {path[i]}"
+
+
+def test_lost_after_long_absence_and_refound():
+    n = 60
+    bg = textured_background(5)
+    path = hand_path(n)
+    gone = range(20, 40)  # hand withdrawn from the image for 20 frames
+    frames = [draw_scene(bg, (-100, -100) if i in gone else path[i], noise_seed=i) for i in range(n)]
+    obs = run_tracker(frames)
+    statuses = [o.status for o in obs]
+    assert TrackStatus.LOST in statuses[20:40]
+    assert all(o.xy is None for o in obs[20 + HandTrackerConfig().max_coast + 1:40])
+    refound = [i for i, s in enumerate(statuses) if s == TrackStatus.REFOUND]
+    assert refound and 40 <= refound[0] <= 45
+    assert np.linalg.norm(np.subtract(obs[50].xy, path[50])) < 4.0
+
+
+def test_tracker_follows_a_lighting_change_and_dark_skin():
+    n = 60
+    bg = textured_background(6)
+    path = hand_path(n)
+    gains = np.linspace(1.0, 0.6, n)  # the room darkens by 40 %
+    frames = [draw_scene(bg, path[i], skin=DARK_SKIN_BGR, gain=gains[i], noise_seed=i) for i in range(n)]
+    obs = run_tracker(frames)
+    first = next(i for i, o in enumerate(obs) if o.xy is not None)
+    assert first <= 8
+    measured = [o.measured for o in obs[first:]]
+    assert np.mean(measured) >= 0.98
+    errs = [np.linalg.norm(np.subtract(o.xy, path[i])) for i, o in enumerate(obs) if o.measured]
+    assert np.median(errs) < 3.0
+
+
+def test_tracker_rejects_wrong_frame_size():
+    tr = HandTracker(W, H)
+    with pytest.raises(ValueError, match="320x240"):
+        tr.step(np.zeros((100, 100, 3), np.uint8))
