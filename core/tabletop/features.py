@@ -1,0 +1,239 @@
+"""Object vicinities, pre-segmentation and the interaction features of Li et al. II-A.
+
+For every detected object (one *processing thread* per object instance):
+
+- its vicinity is the ellipse of Li et al. Eq. 2 around the object's image
+  centre (:func:`core.geometry.vicinity_ellipses`), with the object radius
+  ``r = w / 2`` (see :func:`object_radius`);
+- the hand trajectory is pre-segmented by that vicinity
+  (:func:`segment_thread`);
+- each frame gets the feature vector ``(d, v, gamma)`` of Eq. 3-4
+  (:func:`thread_features`): the vicinity-scaled polar distance ``d``, its
+  change ``v`` from the previous frame, and the angle ``gamma`` between the
+  object-hand line and the hand's motion, quantised into
+  ``[0, 60]``, ``(60, 120)``, ``[120, 180]`` degrees.
+
+All functions work on whole arrays over the frames of one camera; every value
+at frame t depends only on frames <= t, so precomputing them is the same as
+computing them online.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..formats import CameraSpec, ObjectTable, SequencePackage
+from ..geometry import vicinity_ellipses
+
+GAMMA_BINS = 3
+#: below this hand motion (in vicinity-normalised units per frame) the motion direction is noise:
+#: gamma keeps its previous bin
+MIN_MOTION_FOR_ANGLE = 0.01
+
+
+def object_radius(w: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The object radius r_i of Li et al. Eq. 2 from its image box: ``r = sqrt(w^2 + h^2) / 2``.
+
+    The paper calls r_i "the radius of the object in the image" without
+    saying how it is measured.  We take the radius of the circle that
+    circumscribes the detected box (its half-diagonal), so a tall object has
+    a larger vicinity than a flat one of the same footprint.  That matches
+    the paper's own observation that "the big milk carton" placed near the
+    tea can caused insertions in "take tea" and "put milk" (III-A): a
+    vicinity from the footprint width alone would not grow with the
+    carton's height.  It also keeps the hand inside the vicinity while it
+    manipulates *above* an object (pouring into a cup), which a pure
+    footprint radius with the tilt's flat ellipse (b = r beta sin c_t) misses.
+    """
+    w = np.asarray(w, dtype=float)
+    h = np.asarray(h, dtype=float)
+    return 0.5 * np.sqrt(w * w + h * h)
+
+
+def quantise_angle(gamma_deg: np.ndarray) -> np.ndarray:
+    """Li et al. II-A: gamma in [0, 60] -> 0, (60, 120) -> 1, [120, 180] -> 2."""
+    g = np.asarray(gamma_deg, dtype=float)
+    return np.where(g <= 60.0, 0, np.where(g < 120.0, 1, 2)).astype(np.int64)
+
+
+@dataclass
+class ObjectTrack:
+    """One object instance in one camera, dense over frames.
+
+    ``present[t]`` whether it was detected at t; ``box[t]`` (x, y, w, h) the
+    detection at t or, while it is missing, the last detection before
+    (forward-filled; NaN before the first detection).
+    """
+
+    object: str
+    type: str
+    present: np.ndarray  # (T,) bool
+    box: np.ndarray  # (T, 4)
+
+
+def object_tracks(objects: Optional[ObjectTable], camera: str, frame_count: int) -> list[ObjectTrack]:
+    """Dense per-object tracks of one camera from ``objects.csv`` rows (sorted by object id)."""
+    if objects is None:
+        return []
+    sub = objects.for_camera(camera)
+    tracks = []
+    for obj in sorted(set(sub.object.tolist())):
+        sel = sub.object == obj
+        frames = sub.frame[sel].astype(int)
+        present = np.zeros(frame_count, dtype=bool)
+        present[frames] = True
+        raw = np.full((frame_count, 4), np.nan)
+        raw[frames] = sub.xywh[sel]
+        # forward-fill: a lost object keeps its last vicinity (Li: the segment ends once the hand has left it)
+        idx = np.where(present, np.arange(frame_count), -1)
+        idx = np.maximum.accumulate(idx)
+        box = np.where((idx >= 0)[:, None], raw[np.maximum(idx, 0)], np.nan)
+        tracks.append(ObjectTrack(str(obj), str(sub.type[sel][0]), present, box))
+    return tracks
+
+
+@dataclass
+class ThreadFeatures:
+    """Per-frame vicinity and features of one object thread (arrays over T frames).
+
+    ``a``, ``b`` the ellipse semi-axes (Eq. 2), ``d`` (Eq. 3), ``v``, ``gamma``
+    (degrees) and ``gamma_bin`` (Eq. 4), ``inside`` whether the hand is in the
+    vicinity (``d <= 1``), ``valid`` whether hand and object position are known.
+    """
+
+    track: ObjectTrack
+    a: np.ndarray
+    b: np.ndarray
+    d: np.ndarray
+    v: np.ndarray
+    gamma: np.ndarray
+    gamma_bin: np.ndarray
+    inside: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def continuous(self) -> np.ndarray:
+        """(T, 2) the continuous dimensions (d, v)."""
+        return np.stack([self.d, self.v], axis=1)
+
+
+def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, beta: float) -> ThreadFeatures:
+    """Li et al. Eq. 2-4 for one object thread over all frames.
+
+    - Eq. 2: semi-axes ``a, b`` from the object radius, beta, the focal
+      length and the camera tilt (:func:`core.geometry.vicinity_ellipses`).
+    - Eq. 3: ``d = sqrt(h'_x^2 / a^2 + h'_y^2 / b^2)`` with ``h'`` the hand
+      relative to the vicinity centre (the object centre).
+    - Eq. 4: ``v_t = d_t - d_{t-1}``; ``gamma`` the angle between the line
+      from the hand to the object and the hand's motion ``h_t - h_{t-1}``,
+      both measured in the vicinity-normalised frame ``(x / a, y / b)`` so
+      that the tilt's foreshortening of the table plane is undone the same
+      way as for ``d``.  While the hand barely moves the direction is noise,
+      so ``gamma`` keeps its previous value (90 degrees at the start).
+      Frames where the hand or the object is unknown get NaN and hold
+      ``v`` across the gap (the next ``v`` is the change since the last known ``d``).
+    """
+    if beta <= 0:
+        raise ValueError(f"beta must be positive, got {beta}")
+    T = hand_xy.shape[0]
+    centre = track.box[:, :2]
+    radius = object_radius(track.box[:, 2], track.box[:, 3])
+    ok_obj = np.all(np.isfinite(track.box), axis=1)
+    ab = np.full((T, 2), np.nan)
+    if ok_obj.any():
+        ab[ok_obj] = vicinity_ellipses(centre[ok_obj], radius[ok_obj], beta, cam.focal_px, cam.tilt_deg, cam.principal_point)
+    a, b = ab[:, 0], ab[:, 1]
+    rel = hand_xy - centre
+    norm = rel / ab  # vicinity-normalised hand position
+    valid = ok_obj & np.all(np.isfinite(hand_xy), axis=1)
+    d = np.where(valid, np.sqrt(np.sum(norm * norm, axis=1)), np.nan)
+
+    v = np.zeros(T)
+    gamma = np.full(T, 90.0)
+    last_d = math.nan
+    last_norm = None
+    g_prev = 90.0
+    # a short causal scan: v and gamma need the last *known* previous frame
+    for t in range(T):
+        if not valid[t]:
+            v[t] = math.nan
+            gamma[t] = math.nan
+            continue
+        v[t] = 0.0 if math.isnan(last_d) else d[t] - last_d
+        if last_norm is not None:
+            motion = norm[t] - last_norm
+            mlen = math.hypot(motion[0], motion[1])
+            to_obj = -norm[t]
+            olen = math.hypot(to_obj[0], to_obj[1])
+            if mlen >= MIN_MOTION_FOR_ANGLE and olen > 1e-9:
+                c = (motion[0] * to_obj[0] + motion[1] * to_obj[1]) / (mlen * olen)
+                g_prev = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+        gamma[t] = g_prev
+        last_d = d[t]
+        last_norm = norm[t]
+    gbin = np.where(np.isfinite(gamma), quantise_angle(np.nan_to_num(gamma, nan=90.0)), -1)
+    inside = valid & (d <= 1.0)
+    return ThreadFeatures(track, a, b, d, v, gamma, gbin, inside, valid)
+
+
+def segment_thread(feat: ThreadFeatures, exit_frames: int = 1) -> list[tuple[int, int]]:
+    """Li et al. II-A pre-segmentation of one object thread: inclusive ``(start, end)`` frames.
+
+    A segment starts when the hand enters the vicinity of a *detected* object,
+    or when the object is newly detected while the hand is already inside it
+    (it was put down).  It ends when the hand leaves the vicinity; an object
+    lost meanwhile (taken) keeps its last vicinity, so the segment ends once
+    the hand has moved away from where it stood.  ``exit_frames``: how many
+    consecutive frames the hand must be outside before the segment ends (1:
+    the paper's rule; more tolerates tracking noise on the border).  Frames
+    without a hand position keep the segment as it is.
+    """
+    if exit_frames < 1:
+        raise ValueError(f"exit_frames must be >= 1, got {exit_frames}")
+    present = feat.track.present
+    inside = feat.inside
+    known = feat.valid
+    T = len(present)
+    segs: list[tuple[int, int]] = []
+    open_start = -1
+    last_inside = -1
+    outside_run = 0
+    for t in range(T):
+        if open_start < 0:
+            # not open means the hand was outside (or the object absent) since the last end:
+            # inside a detected object's vicinity now is an entry or a put-down
+            if known[t] and inside[t] and present[t]:
+                open_start, last_inside, outside_run = t, t, 0
+            continue
+        if not known[t]:
+            continue
+        if inside[t]:
+            last_inside, outside_run = t, 0
+        else:
+            outside_run += 1
+            if outside_run >= exit_frames:
+                segs.append((open_start, last_inside))
+                open_start = -1
+    if open_start >= 0:
+        segs.append((open_start, last_inside))
+    return segs
+
+
+def package_threads(package: SequencePackage, camera: str, beta: float) -> tuple[np.ndarray, list[ThreadFeatures]]:
+    """Hand positions (T, 2) and one :class:`ThreadFeatures` per object of one camera."""
+    try:
+        cam = package.meta.camera(camera)
+    except KeyError as e:
+        raise ValueError(str(e.args[0])) from None
+    T = package.meta.frame_count
+    if package.hand is None:
+        raise ValueError(f"package {package.id!r} has no hand observations (hand2d.csv); detect them from video first")
+    hand = package.hand.xy.get(camera)
+    if hand is None:
+        hand = np.full((T, 2), np.nan)
+    tracks = object_tracks(package.objects, camera, T)
+    return hand, [thread_features(tr, hand, cam, beta) for tr in tracks]

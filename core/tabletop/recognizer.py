@@ -1,0 +1,436 @@
+"""Li et al.'s view-adaptive recogniser for the tabletop scenario, behind core.recognizer.Recognizer.
+
+Training (:meth:`TabletopRecognizer.fit`), from labeled packages of one camera:
+
+1. per object thread, vicinity features and pre-segments (core.tabletop.features, Eq. 2-4);
+2. each ground-truth primitive is matched to the pre-segment of an object of
+   its type around its time stamp; the HMM learns the part of that segment
+   from the label's start to ``tail_frames`` after its time stamp (the model
+   ends just after the manipulation is complete, so the spotter fires there);
+3. one semi-continuous left-right HMM per primitive ``"<verb>/<object type>"``
+   with a codebook tied across all of them (core.hmm), plus -- our addition,
+   see docs/tabletop.md -- a *background* model learned from the
+   pre-segment frames that belong to no primitive (the hand passing or
+   hovering near an object), which competes in the particle filter but
+   never reports;
+4. the task layer (Eq. 9-10) from the ground-truth primitive sequences of
+   the task labels (:meth:`fit_tasks` replaces it with other sequences,
+   e.g. detected ones, as in the paper's protocol).
+
+Recognition (:meth:`TabletopRecognizer.run`) yields one
+:class:`core.recognizer.TabletopTrace` per frame: hand, vicinities, the
+particle set of each object with an open segment, the end probabilities
+(Eq. 8), the features, and the events (a primitive when its end probability
+exceeds the threshold, the task at the last frame).
+
+Nothing about the vocabulary is hard-coded: object types, primitives and
+tasks come from the training labels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Iterator, Mapping, Optional
+
+import numpy as np
+
+from ..formats import Annotations, Event, SequencePackage
+from ..hmm import TiedMixtureHMMSet
+from ..recognizer import Recognizer, TabletopTrace, VicinityEllipse
+from .features import GAMMA_BINS, ThreadFeatures, package_threads, segment_thread
+from .spotting import FilterParams, ParticleFilter, SpotterTables
+from .tasks import TaskLayer
+
+MODEL_VERSION = 1
+BACKGROUND = "_background"
+SEP = "/"
+
+
+def primitive_symbol(verb: str, obj_type: str) -> str:
+    """The model name of an object-specific primitive, e.g. ``take/cup``."""
+    return f"{verb}{SEP}{obj_type}"
+
+
+def split_symbol(symbol: str) -> tuple[str, str]:
+    verb, _, obj = symbol.partition(SEP)
+    return verb, obj
+
+
+@dataclass
+class TrainParams:
+    """Choices the paper leaves open (defaults and reasons: docs/tabletop.md)."""
+
+    beta: float = 3.0  # Li et al. III-A
+    n_codebook: int = 16
+    frames_per_state: float = 3.0
+    min_states: int = 2
+    max_states: int = 8
+    max_jump: int = 2
+    tail_frames: int = 3
+    n_iter: int = 25
+    background: bool = True
+    background_states: int = 1
+    min_background_frames: int = 3
+    exit_frames: int = 1
+    task_smoothing: float = 0.05
+    task_threshold: float = 0.0
+    seed: int = 0
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> "TrainParams":
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise ValueError(f"unknown tabletop training parameter(s): {', '.join(unknown)} (known: {', '.join(known)})")
+        out = cls()
+        for k, v in params.items():
+            setattr(out, k, type(getattr(out, k))(v))
+        if out.beta <= 0:
+            raise ValueError(f"beta must be positive, got {out.beta}")
+        if out.min_states < 1 or out.max_states < out.min_states:
+            raise ValueError("need 1 <= min_states <= max_states")
+        return out
+
+
+RUN_DEFAULTS: dict[str, Any] = {
+    "N": 1000,
+    "M": 50,
+    "threshold": 0.2,
+    "theta_low": 0.8,
+    "theta_high": 1.2,
+    "sigma_theta": 0.1,
+    "scaling": True,
+    "top_down": False,
+    "seed": 0,
+    "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
+}
+
+
+# ---------------------------------------------------------------------------
+# training data from labels
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class TrainingData:
+    primitives: dict[str, list[tuple[np.ndarray, np.ndarray]]]
+    background: list[tuple[np.ndarray, np.ndarray]]
+    unmatched: list[str]  # label ids without a pre-segment near their time stamp
+
+
+def _window_obs(th: ThreadFeatures, f0: int, f1: int) -> tuple[np.ndarray, np.ndarray]:
+    sl = slice(f0, f1 + 1)
+    ok = th.valid[sl]
+    x = th.continuous[sl][ok]
+    y = th.gamma_bin[sl][ok]
+    return x, y
+
+
+def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> TrainingData:
+    """Cut the labeled primitives (and the background between them) out of the pre-segments of one camera."""
+    prims: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    background: list[tuple[np.ndarray, np.ndarray]] = []
+    unmatched: list[str] = []
+    for pkg, ann in samples:
+        _hand, threads = package_threads(pkg, camera, tp.beta)
+        segs = [segment_thread(th, tp.exit_frames) for th in threads]
+        used: list[list[tuple[int, int]]] = [[] for _ in threads]
+        for lab in ann.layer("primitive"):
+            best = None
+            for i, th in enumerate(threads):
+                if th.track.type != lab.object:
+                    continue
+                for s, e in segs[i]:
+                    end = lab.end_frame
+                    if s <= end <= e:
+                        dist = 0
+                    elif end < s <= end + lab.tolerance:
+                        dist = s - end
+                    elif end - lab.tolerance <= e < end:
+                        dist = end - e
+                    else:
+                        continue
+                    if best is None or dist < best[0]:
+                        best = (dist, i, s, e)
+            if best is None:
+                unmatched.append(lab.id)
+                continue
+            _, i, s, e = best
+            f0 = max(s, lab.start_frame)
+            f1 = min(e, max(lab.end_frame, s) + tp.tail_frames)
+            if f1 < f0:
+                unmatched.append(lab.id)
+                continue
+            x, y = _window_obs(threads[i], f0, f1)
+            if len(x) == 0:
+                unmatched.append(lab.id)
+                continue
+            prims.setdefault(primitive_symbol(lab.label, lab.object), []).append((x, y))
+            used[i].append((f0, f1))
+        # the rest of every pre-segment is background: motion near an object that is no primitive
+        for i, th in enumerate(threads):
+            for s, e in segs[i]:
+                covered = np.zeros(e - s + 1, dtype=bool)
+                for f0, f1 in used[i]:
+                    lo, hi = max(f0, s), min(f1, e)
+                    if lo <= hi:
+                        covered[lo - s : hi - s + 1] = True
+                start = None
+                for k in range(len(covered) + 1):
+                    free = k < len(covered) and not covered[k]
+                    if free and start is None:
+                        start = k
+                    elif not free and start is not None:
+                        if k - start >= tp.min_background_frames:
+                            x, y = _window_obs(th, s + start, s + k - 1)
+                            if len(x) >= tp.min_background_frames:
+                                background.append((x, y))
+                        start = None
+    return TrainingData(prims, background, unmatched)
+
+
+def _task_sequences(samples: list[tuple[SequencePackage, Annotations]]) -> dict[str, list[list[str]]]:
+    """The ground-truth primitive sequence inside every task label, ordered by time stamp."""
+    out: dict[str, list[list[str]]] = {}
+    for _pkg, ann in samples:
+        prims = ann.layer("primitive")
+        for task in ann.layer("task"):
+            seq = sorted((p for p in prims if task.start_frame <= p.end_frame <= task.end_frame), key=lambda p: p.end_frame)
+            out.setdefault(task.label, []).append([primitive_symbol(p.label, p.object or "") for p in seq])
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the recogniser
+# ---------------------------------------------------------------------------
+
+
+class TabletopRecognizer(Recognizer):
+    """Li et al. 2007: vicinity features, semi-continuous HMMs, particle-filter spotting with view scaling, task layer.
+
+    Learned attributes: ``hmms_`` (the tied HMM set), ``object_primitives_``
+    (object type -> primitive symbols), ``camera_`` (the training view),
+    ``tasks_`` (the :class:`TaskLayer` or None), ``train_params_``.
+    """
+
+    scenario = "tabletop"
+
+    def __init__(self, hmms: TiedMixtureHMMSet, object_primitives: dict[str, list[str]], camera: str, train_params: TrainParams,
+                 tasks: Optional[TaskLayer] = None, has_background: bool = False, info: Optional[dict[str, Any]] = None):
+        self.hmms_ = hmms
+        self.object_primitives_ = {k: list(v) for k, v in object_primitives.items()}
+        self.camera_ = camera
+        self.train_params_ = train_params
+        self.tasks_ = tasks
+        self.has_background_ = has_background
+        self.info_ = dict(info or {})
+        for t, names in self.object_primitives_.items():
+            for n in names:
+                if n not in hmms.models_:
+                    raise ValueError(f"object type {t!r} names primitive {n!r} that has no HMM")
+        self._tables: dict[str, SpotterTables] = {}
+
+    # -- training -------------------------------------------------------------
+
+    @classmethod
+    def fit(cls, samples: list[tuple[SequencePackage, Annotations]], *, camera: Optional[str] = None, **params: Any) -> "TabletopRecognizer":
+        """Learn the primitive HMMs and the task layer from labeled packages seen by ONE camera."""
+        tp = TrainParams.from_params(params)
+        if not samples:
+            raise ValueError("no labeled tabletop packages to train on")
+        for pkg, _ann in samples:
+            if pkg.scenario != "tabletop":
+                raise ValueError(f"package {pkg.id!r} is a {pkg.scenario} sequence, not tabletop")
+        if camera is None:
+            common = set(samples[0][0].meta.camera_ids)
+            for pkg, _ in samples[1:]:
+                common &= set(pkg.meta.camera_ids)
+            if len(common) != 1:
+                raise ValueError(f"the training camera is required (--camera): the packages have cameras {', '.join(sorted(common)) or 'none in common'}")
+            camera = next(iter(common))
+        for pkg, _ in samples:
+            if camera not in pkg.meta.camera_ids:
+                raise ValueError(f"unknown camera {camera!r} for package {pkg.id!r} (cameras: {', '.join(pkg.meta.camera_ids)})")
+            if pkg.hand is None:
+                raise ValueError(f"package {pkg.id!r} has no hand observations (hand2d.csv); run detection first")
+        if not any(ann.layer("primitive") for _, ann in samples):
+            raise ValueError("the annotations hold no primitive labels to train on")
+        data = extract_training_data(samples, camera, tp)
+        if not data.primitives:
+            raise ValueError(f"no labeled primitive lies in an object vicinity of camera {camera!r}: nothing to train on")
+        sequences: dict[str, list[tuple[np.ndarray, np.ndarray]]] = dict(sorted(data.primitives.items()))
+        n_states: dict[str, int] = {}
+        for name, segs in sequences.items():
+            med = float(np.median([len(x) for x, _ in segs]))
+            n_states[name] = int(np.clip(round(med / tp.frames_per_state), tp.min_states, tp.max_states))
+        background = tp.background and len(data.background) > 0
+        if background:
+            sequences[BACKGROUND] = data.background
+            n_states[BACKGROUND] = tp.background_states
+        hmms, report = TiedMixtureHMMSet.fit(sequences, n_states=n_states, n_codebook=tp.n_codebook, n_symbols=GAMMA_BINS,
+                                            max_jump=tp.max_jump, n_iter=tp.n_iter, seed=tp.seed)
+        object_primitives: dict[str, list[str]] = {}
+        for name in data.primitives:
+            object_primitives.setdefault(split_symbol(name)[1], []).append(name)
+        object_primitives = {k: sorted(v) for k, v in sorted(object_primitives.items())}
+        task_seqs = _task_sequences(samples)
+        tasks = None
+        if task_seqs:
+            tasks = TaskLayer.fit(task_seqs, symbols=list(data.primitives), smoothing=tp.task_smoothing, threshold=tp.task_threshold)
+        info = {
+            "n_sequences": len(samples),
+            "n_segments": {k: len(v) for k, v in sequences.items()},
+            "n_states": n_states,
+            "unmatched_labels": len(data.unmatched),
+            "em_iterations": report.n_iter,
+            "em_log_likelihood": report.log_likelihood[-1] if report.log_likelihood else None,
+        }
+        return cls(hmms, object_primitives, camera, tp, tasks, background, info)
+
+    def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
+        """Replace the task layer by one learned from these primitive sequences (task -> list of symbol lists)."""
+        self.tasks_ = TaskLayer.fit(sequences, symbols=[n for v in self.object_primitives_.values() for n in v],
+                                    smoothing=self.train_params_.task_smoothing, threshold=self.train_params_.task_threshold)
+
+    # -- persistence ------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "version": MODEL_VERSION,
+            "camera": self.camera_,
+            "train_params": asdict(self.train_params_),
+            "object_primitives": self.object_primitives_,
+            "background": self.has_background_,
+            "hmms": self.hmms_.to_dict(),
+            "tasks": None if self.tasks_ is None else self.tasks_.to_dict(),
+            "info": self.info_,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TabletopRecognizer":
+        if not isinstance(data, dict):
+            raise ValueError("tabletop model must be a JSON object")
+        if data.get("version") != MODEL_VERSION:
+            raise ValueError(f"tabletop model version {data.get('version')!r} is not supported (expected {MODEL_VERSION})")
+        for key in ("camera", "train_params", "object_primitives", "hmms"):
+            if key not in data:
+                raise ValueError(f"tabletop model lacks field {key!r}")
+        tp = TrainParams.from_params(data["train_params"])
+        hmms = TiedMixtureHMMSet.from_dict(data["hmms"])
+        tasks = TaskLayer.from_dict(data["tasks"]) if data.get("tasks") else None
+        return cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"))
+
+    # -- recognition ------------------------------------------------------------
+
+    def default_params(self) -> dict[str, Any]:
+        return dict(RUN_DEFAULTS)
+
+    def tables(self, obj_type: str) -> SpotterTables:
+        """The stacked HMMs the particle filter of an object of this type runs on (cached)."""
+        if obj_type not in self._tables:
+            names = list(self.object_primitives_[obj_type])
+            reports = [True] * len(names)
+            if self.has_background_:
+                names.append(BACKGROUND)
+                reports.append(False)
+            self._tables[obj_type] = SpotterTables.build(self.hmms_, names, reports)
+        return self._tables[obj_type]
+
+    def _run_params(self, params: Mapping[str, Any]) -> tuple[FilterParams, dict[str, Any]]:
+        unknown = sorted(set(params) - set(RUN_DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown tabletop parameter(s): {', '.join(unknown)} (known: {', '.join(RUN_DEFAULTS)})")
+        p = {**RUN_DEFAULTS, **params}
+        for k in ("scaling", "top_down"):
+            if isinstance(p[k], str):
+                p[k] = p[k].lower() in ("1", "true", "yes")
+        fp = FilterParams(n_particles=int(p["N"]), n_fresh=int(p["M"]), threshold=float(p["threshold"]), theta_low=float(p["theta_low"]),
+                          theta_high=float(p["theta_high"]), sigma_theta=float(p["sigma_theta"]), scaling=bool(p["scaling"]))
+        fp.validate()
+        return fp, p
+
+    def _allowed(self, obj_type: str, detected: list[str], top_down: bool) -> Optional[np.ndarray]:
+        """The top-down path (Li et al. Fig. 1a): only primitives the task layer predicts next may start."""
+        if not top_down or self.tasks_ is None:
+            return None
+        names = self.tables(obj_type).names
+        predicted = self.tasks_.predict_next(detected)
+        mask = np.array([n == BACKGROUND or n in predicted for n in names])
+        if not any(n in predicted for n in names if n != BACKGROUND):
+            return None  # nothing predicted for this object: fall back to all its primitives
+        return mask
+
+    def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:
+        """Recognise one camera of a package frame by frame (Li et al. II, Fig. 1a)."""
+        if package.scenario != self.scenario:
+            raise ValueError(f"package {package.id!r} is a {package.scenario} sequence; this is a tabletop model")
+        fp, p = self._run_params(params)
+        if camera is None:
+            camera = self.camera_ if self.camera_ in package.meta.camera_ids else (package.meta.camera_ids[0] if package.meta.camera_ids else None)
+        if camera is None or camera not in package.meta.camera_ids:
+            raise ValueError(f"unknown camera {camera!r} for package {package.id!r} (cameras: {', '.join(package.meta.camera_ids)})")
+        rng = np.random.default_rng(int(p["seed"]))
+        max_per_segment = int(p["max_per_segment"])
+        hand, threads = package_threads(package, camera, self.train_params_.beta)
+        T = package.meta.frame_count
+        seg_of = []
+        for th in threads:
+            lab = np.full(T, -1, dtype=np.int64)
+            for k, (s, e) in enumerate(segment_thread(th, self.train_params_.exit_frames)):
+                lab[s : e + 1] = k
+            seg_of.append(lab)
+        filters: dict[int, ParticleFilter] = {}
+        fired: dict[int, set[str]] = {}
+        detected: list[str] = []
+        for t in range(T):
+            trace = TabletopTrace(frame=t, camera=camera)
+            h = hand[t]
+            trace.hand = (float(h[0]), float(h[1])) if np.all(np.isfinite(h)) else None
+            for i, th in enumerate(threads):
+                obj, typ = th.track.object, th.track.type
+                box = th.track.box[t]
+                if np.all(np.isfinite(box)):
+                    trace.ellipses.append(VicinityEllipse(object=obj, type=typ, cx=float(box[0]), cy=float(box[1]), a=float(th.a[t]), b=float(th.b[t]),
+                                                          box=(float(box[0]), float(box[1]), float(box[2]), float(box[3])), hand_inside=bool(th.inside[t])))
+                if th.valid[t]:
+                    trace.features[obj] = (float(th.d[t]), float(th.v[t]), int(th.gamma_bin[t]))
+                seg = seg_of[i][t]
+                if seg < 0 or typ not in self.object_primitives_:
+                    continue
+                new_segment = t == 0 or seg_of[i][t - 1] != seg
+                if i not in filters:
+                    filters[i] = ParticleFilter(self.tables(typ), fp, rng)
+                pf = filters[i]
+                if new_segment:
+                    pf.reset(self._allowed(typ, detected, bool(p["top_down"])))
+                    fired[i] = set()
+                if not th.valid[t]:
+                    continue  # no hand this frame: the filter waits
+                pend = pf.step(th.continuous[t], int(th.gamma_bin[t]))
+                trace.particles[obj] = pf.snapshot()
+                names = pf.tables.names
+                best_k, best_v = -1, fp.threshold
+                for k, name in enumerate(names):
+                    if not pf.tables.reports[k]:
+                        continue
+                    trace.pend[f"{obj}/{split_symbol(name)[0]}"] = float(pend[k])
+                    if pend[k] > best_v and name not in fired[i]:
+                        best_k, best_v = k, float(pend[k])
+                if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
+                    name = names[best_k]
+                    fired[i].add(name)
+                    detected.append(name)
+                    verb, otype = split_symbol(name)
+                    trace.events.append(Event(layer="primitive", label=verb, object=otype, frame=t, score=round(best_v, 6)))
+            if t == T - 1 and self.tasks_ is not None:
+                label, score = self.tasks_.decide(detected)
+                trace.events.append(Event(layer="task", label=label, start_frame=0, end_frame=T - 1, score=round(score, 6) if math.isfinite(score) else None))
+            yield trace
+
+    def detected_sequence(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> list[str]:
+        """The primitive symbols a run detects, in order (the task layer's input)."""
+        out = []
+        for tr in self.run(package, camera, **params):
+            out.extend(primitive_symbol(e.label, e.object or "") for e in tr.events if e.layer == "primitive")
+        return out

@@ -1,0 +1,339 @@
+"""Particle-filter spotting of manipulative primitives with view scaling (Li et al. II-B, Eq. 5-8).
+
+One :class:`ParticleFilter` runs per object thread and segment.  Each particle
+is ``s = (p, q, e, theta)`` (Eq. 5): the primitive index ``p`` among the
+object's primitives, the hidden state ``q`` of that primitive's HMM, the
+terminal flag ``e`` and the scaling vector ``theta`` (one factor per
+continuous feature dimension).  Every frame runs the SIR / CONDENSATION
+cycle of the paper:
+
+- *select*: N - M particles are drawn by their weights, M are fresh;
+- *predict*: a continuing particle (e = 0) moves by the HMM's transitions and
+  its theta does a random walk ``theta + N(0, sigma_theta)`` inside the
+  allowed range; a terminated (e = 1) or fresh particle draws a new primitive
+  among the object's currently possible ones, its start state from Pi and a
+  fresh theta uniformly in the range; then e is drawn from the terminal
+  probability E of the new state;
+- *update*: the weight is the observation likelihood with the scaled mean
+  (Eq. 6-7);
+- the end probability of every primitive (Eq. 8) decides detections.
+
+All steps are vectorised over the particles; randomness comes from one seeded
+``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..hmm import TiedMixtureHMMSet, safe_log
+from ..recognizer import ParticleSnapshot
+
+
+@dataclass
+class SpotterTables:
+    """The HMMs of one object type stacked and padded to S states, ready for vectorised lookup.
+
+    ``cum_start`` (P, S) cumulative Pi; ``cum_trans`` (P, S, S) cumulative
+    rows of A renormalised given the primitive continues (``A / (1 - E)``);
+    ``endprob`` (P, S) E; ``mean``/``var`` (P, S, D) the per-state Gaussian of
+    Eq. 7; ``log_sym`` (P, S, V) the discrete (gamma) emission;
+    ``reports`` (P,) whether the model is a primitive that produces events
+    (False for a background model).  Padded states are unreachable.
+    """
+
+    names: list[str]
+    n_states: np.ndarray
+    cum_start: np.ndarray
+    cum_trans: np.ndarray
+    endprob: np.ndarray
+    mean: np.ndarray
+    var: np.ndarray
+    log_sym: np.ndarray
+    reports: np.ndarray
+
+    @property
+    def n_models(self) -> int:
+        return len(self.names)
+
+    @classmethod
+    def build(cls, hmms: TiedMixtureHMMSet, names: Sequence[str], reports: Optional[Sequence[bool]] = None) -> "SpotterTables":
+        if not names:
+            raise ValueError("a spotter needs at least one model")
+        P = len(names)
+        S = max(hmms.models_[n].n_states for n in names)
+        D = hmms.n_dims
+        V = max(hmms.n_symbols, 1)
+        cum_start = np.ones((P, S))
+        cum_trans = np.ones((P, S, S))
+        endprob = np.ones((P, S))  # padded states end at once (never reached anyway)
+        mean = np.zeros((P, S, D))
+        var = np.ones((P, S, D))
+        log_sym = np.zeros((P, S, V))
+        n_states = np.zeros(P, dtype=np.int64)
+        for p, name in enumerate(names):
+            m = hmms.models_[name]
+            s = m.n_states
+            n_states[p] = s
+            cum_start[p, :s] = np.cumsum(m.startprob_)
+            cont = m.transmat_ / np.maximum(1.0 - m.endprob_, 1e-12)[:, None]
+            # a state that always ends (E = 1) has no continuation: let it stay (only reached if e was 0)
+            always_end = m.endprob_ >= 1.0 - 1e-12
+            cont[always_end] = np.eye(s)[always_end]
+            cum_trans[p, :s, :s] = np.cumsum(cont, axis=1)
+            endprob[p, :s] = m.endprob_
+            mu, v = hmms.effective_gaussians(name)
+            mean[p, :s], var[p, :s] = mu, v
+            if hmms.n_symbols:
+                log_sym[p, :s] = safe_log(np.maximum(m.discrete_, 1e-300))
+        # guard the cumulative sums against rounding: the last entry must be exactly 1
+        cum_start[:, -1] = 1.0
+        cum_trans[:, :, -1] = 1.0
+        rep = np.ones(P, dtype=bool) if reports is None else np.asarray(reports, dtype=bool)
+        return cls(list(names), n_states, cum_start, cum_trans, endprob, mean, var, log_sym, rep)
+
+
+@dataclass
+class FilterParams:
+    """Li et al. III-A defaults: N = 1000, M = 50, p0_th = 0.2, theta in [0.8, 1.2], sigma = 0.1.
+
+    ``scaling=False`` fixes theta at 1 (the paper's "no scale" column).
+    """
+
+    n_particles: int = 1000
+    n_fresh: int = 50
+    threshold: float = 0.2
+    theta_low: float = 0.8
+    theta_high: float = 1.2
+    sigma_theta: float = 0.1
+    scaling: bool = True
+
+    def validate(self) -> None:
+        if self.n_particles < 1:
+            raise ValueError(f"N (particles) must be >= 1, got {self.n_particles}")
+        if not 0 <= self.n_fresh <= self.n_particles:
+            raise ValueError(f"M (fresh particles) must be in [0, N], got {self.n_fresh}")
+        if not 0 < self.threshold <= 1:
+            raise ValueError(f"threshold must be in (0, 1], got {self.threshold}")
+        if not 0 < self.theta_low <= 1.0 <= self.theta_high:
+            raise ValueError(f"theta range must contain 1 and be positive, got [{self.theta_low}, {self.theta_high}]")
+        if self.sigma_theta < 0:
+            raise ValueError(f"sigma_theta must be >= 0, got {self.sigma_theta}")
+
+
+def _categorical(cum_rows: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Vectorised inverse-CDF draw: row i of ``cum_rows`` (n, K) with uniform ``u[i]`` -> index."""
+    return np.minimum(np.sum(u[:, None] >= cum_rows, axis=1), cum_rows.shape[1] - 1)
+
+
+def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of n draws proportional to ``weights`` (systematic resampling: low variance, O(N))."""
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    cum = np.cumsum(weights)
+    cum[-1] = 1.0
+    u = (rng.random() + np.arange(n)) / n
+    return np.searchsorted(cum, u, side="left")
+
+
+class ParticleFilter:
+    """Li et al. Eq. 5-8 for the primitives of one object thread."""
+
+    def __init__(self, tables: SpotterTables, params: FilterParams, rng: np.random.Generator):
+        params.validate()
+        self.tables = tables
+        self.params = params
+        self.rng = rng
+        N = params.n_particles
+        D = tables.mean.shape[2]
+        self.prim = np.zeros(N, dtype=np.int64)
+        self.state = np.zeros(N, dtype=np.int64)
+        self.term = np.ones(N, dtype=bool)
+        self.theta = np.ones((N, D))
+        self.weight = np.full(N, 1.0 / N)
+        self.started = False
+        self.allowed = np.ones(tables.n_models, dtype=bool)
+
+    def reset(self, allowed: Optional[np.ndarray] = None) -> None:
+        """Start a new segment: every particle is fresh at the next step."""
+        self.started = False
+        self.term[:] = True
+        self.weight[:] = 1.0 / self.params.n_particles
+        self.allowed = np.ones(self.tables.n_models, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+        if not self.allowed.any():
+            raise ValueError("no primitive allowed to start")
+
+    def _draw_theta(self, n: int) -> np.ndarray:
+        D = self.theta.shape[1]
+        if not self.params.scaling:
+            return np.ones((n, D))
+        return self.rng.uniform(self.params.theta_low, self.params.theta_high, size=(n, D))
+
+    def select(self) -> None:
+        """Select step: N - M particles by weight, M fresh (marked terminal so predict re-initialises them)."""
+        N, M = self.params.n_particles, self.params.n_fresh
+        if not self.started:
+            self.term[:] = True
+            self.started = True
+            return
+        idx = systematic_resample(self.weight, N - M, self.rng)
+        self.prim[: N - M] = self.prim[idx]
+        self.state[: N - M] = self.state[idx]
+        self.term[: N - M] = self.term[idx]
+        self.theta[: N - M] = self.theta[idx]
+        self.term[N - M :] = True
+
+    def predict(self) -> None:
+        """Predict step (Li et al. II-B, Fig. 1b): transitions, primitive restarts, theta random walk, e."""
+        t = self.tables
+        rng = self.rng
+        N = self.params.n_particles
+        restart = self.term.copy()
+        cont = ~restart
+        # continuing particles: q_t ~ A[q_{t-1}] given the primitive goes on; theta random walk
+        if cont.any():
+            p, q = self.prim[cont], self.state[cont]
+            self.state[cont] = _categorical(t.cum_trans[p, q], rng.random(p.shape[0]))
+            if self.params.scaling and self.params.sigma_theta > 0:
+                th = self.theta[cont] + rng.normal(0.0, self.params.sigma_theta, size=(p.shape[0], self.theta.shape[1]))
+                self.theta[cont] = _reflect(th, self.params.theta_low, self.params.theta_high)
+        # terminated and fresh particles: a new primitive among the possible ones, q from Pi, fresh theta
+        n_new = int(restart.sum())
+        if n_new:
+            choices = np.flatnonzero(self.allowed)
+            p = choices[rng.integers(0, len(choices), size=n_new)]
+            self.prim[restart] = p
+            self.state[restart] = _categorical(t.cum_start[p], rng.random(n_new))
+            self.theta[restart] = self._draw_theta(n_new)
+        # the terminal flag of the new state
+        self.term = rng.random(N) < t.endprob[self.prim, self.state]
+
+    def log_likelihood(self, x: np.ndarray, y: int) -> np.ndarray:
+        """log p(o_t | s_t) per particle: Li et al. Eq. 7 over the continuous dimensions
+        (mean scaled by theta, variance unchanged) times the discrete gamma probability."""
+        t = self.tables
+        mu = t.mean[self.prim, self.state] * self.theta
+        var = t.var[self.prim, self.state]
+        diff = x[None, :] - mu
+        ll = -0.5 * np.sum(diff * diff / var + np.log(var), axis=1)
+        if y >= 0:
+            ll = ll + t.log_sym[self.prim, self.state, y]
+        return ll
+
+    def update(self, x: np.ndarray, y: int) -> None:
+        """Update step: weights by Li et al. Eq. 6 (normalised observation likelihoods)."""
+        ll = self.log_likelihood(x, y)
+        ll -= ll.max()
+        w = np.exp(ll)
+        self.weight = w / w.sum()
+
+    def end_probability(self) -> np.ndarray:
+        """Li et al. Eq. 8, per primitive: the weight of particles of that primitive that end now.
+
+        We sum ``w * E[p, q]`` (the expectation of the sampled terminal flag,
+        a Rao-Blackwellised Eq. 8) rather than the weights of particles whose
+        sampled flag is 1: same expectation, less sampling noise.
+        """
+        t = self.tables
+        return np.bincount(self.prim, weights=self.weight * t.endprob[self.prim, self.state], minlength=t.n_models)
+
+    def step(self, x: np.ndarray, y: int) -> np.ndarray:
+        """One frame: select, predict, update; returns the end probabilities (P,)."""
+        self.select()
+        self.predict()
+        self.update(np.asarray(x, dtype=float), int(y))
+        return self.end_probability()
+
+    def snapshot(self) -> ParticleSnapshot:
+        return ParticleSnapshot(
+            model_names=list(self.tables.names), model=self.prim.copy(), state=self.state.copy(), weight=self.weight.copy(),
+            theta=self.theta.copy(), terminal=self.term.copy(),
+        )
+
+
+def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Keep a random walk inside [lo, hi] by reflecting at the borders (no pile-up at the bounds)."""
+    if hi <= lo:
+        return np.full_like(x, lo)
+    span = hi - lo
+    y = np.mod(x - lo, 2 * span)
+    return lo + np.where(y > span, 2 * span - y, y)
+
+
+class LoopParticleFilter:
+    """The same filter with a plain Python loop per particle: the baseline of bench/bench_tabletop.py."""
+
+    def __init__(self, tables: SpotterTables, params: FilterParams, seed: int):
+        import random
+
+        self.t = tables
+        self.p = params
+        self.r = random.Random(seed)
+        N = params.n_particles
+        D = tables.mean.shape[2]
+        self.parts = [[0, 0, True, [1.0] * D] for _ in range(N)]
+        self.weight = [1.0 / N] * N
+        self.started = False
+
+    def reset(self) -> None:
+        self.started = False
+        for s in self.parts:
+            s[2] = True
+
+    def step(self, x: Sequence[float], y: int) -> list[float]:
+        t, p, r = self.t, self.p, self.r
+        N, M = p.n_particles, p.n_fresh
+        if self.started:
+            cum, acc = [], 0.0
+            for w in self.weight:
+                acc += w
+                cum.append(acc)
+            new = []
+            u0 = r.random()
+            j = 0
+            for i in range(N - M):
+                u = (u0 + i) / (N - M)
+                while j < N - 1 and cum[j] < u:
+                    j += 1
+                s = self.parts[j]
+                new.append([s[0], s[1], s[2], list(s[3])])
+            for _ in range(M):
+                new.append([0, 0, True, [1.0] * len(x)])
+            self.parts = new
+        self.started = True
+        P = t.n_models
+        lls = []
+        for s in self.parts:
+            if s[2]:
+                s[0] = r.randrange(P)
+                cs = t.cum_start[s[0]]
+                u = r.random()
+                s[1] = next((k for k in range(len(cs)) if u < cs[k]), len(cs) - 1)
+                s[3] = [r.uniform(p.theta_low, p.theta_high) if p.scaling else 1.0 for _ in x]
+            else:
+                ct = t.cum_trans[s[0], s[1]]
+                u = r.random()
+                s[1] = next((k for k in range(len(ct)) if u < ct[k]), len(ct) - 1)
+                if p.scaling:
+                    s[3] = [min(max(v + r.gauss(0.0, p.sigma_theta), p.theta_low), p.theta_high) for v in s[3]]
+            s[2] = r.random() < t.endprob[s[0], s[1]]
+            ll = 0.0
+            for m in range(len(x)):
+                mu = t.mean[s[0], s[1], m] * s[3][m]
+                var = t.var[s[0], s[1], m]
+                ll += -0.5 * ((x[m] - mu) ** 2 / var + math.log(var))
+            if y >= 0:
+                ll += t.log_sym[s[0], s[1], y]
+            lls.append(ll)
+        mx = max(lls)
+        w = [math.exp(v - mx) for v in lls]
+        tot = sum(w)
+        self.weight = [v / tot for v in w]
+        pend = [0.0] * P
+        for s, w in zip(self.parts, self.weight):
+            pend[s[0]] += w * t.endprob[s[0], s[1]]
+        return pend

@@ -1,0 +1,175 @@
+"""The task layer of Li et al. II-C (Eq. 9-10).
+
+A task is a first-order Markov process over the primitive symbols
+(``"take/cup"``, ``"pour/cup"``, ...): ``Lambda_i = (Pi_i, A_i, E_i, Th_i)``
+with the initial, transition and terminal probabilities of the observed
+primitive sequences and a threshold.  A *random model* ``Lambda_r`` of the
+same form is learned from the sequences of all tasks.  A sequence ``P_o`` is
+scored by the log-likelihood ratio (Eq. 9)::
+
+    s(i, P_o) = log p(P_o | Pi_i, A_i, E_i) - log p(P_o | Lambda_r)
+
+and assigned to ``argmax_i s(i, P_o)`` among the tasks whose score exceeds
+their threshold, or rejected (``None``) when none does (Eq. 10).
+
+Smoothing: every distribution is the relative frequency interpolated with
+a uniform distribution, ``p = (1 - lam) * freq + lam / V`` with the same
+``lam`` for all models (Jelinek-Mercer).  With the same floor everywhere a
+transition no model has seen contributes nothing to s, and a transition the
+random model has seen but task i has not counts against task i, so
+sequences that follow no task's pattern (random ones) score below 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping, Optional, Sequence
+
+import numpy as np
+
+TASKS_FORMAT = "actrec.tabletop-tasks/1"
+
+
+@dataclass
+class MarkovChain:
+    """``startprob`` Pi (V,), ``transmat`` A (V, V), ``endprob`` E (V,) over the symbols;
+    ``support`` (V, V) and ``start_support`` (V,) mark what the training data showed."""
+
+    startprob: np.ndarray
+    transmat: np.ndarray
+    endprob: np.ndarray
+    start_support: np.ndarray
+    support: np.ndarray
+
+    @classmethod
+    def fit(cls, sequences: Sequence[Sequence[int]], n_symbols: int, smoothing: float) -> "MarkovChain":
+        """Counting estimate of (Pi, A, E); A's rows and E normalised jointly (each step continues or ends)."""
+        V = n_symbols
+        start = np.zeros(V)
+        trans = np.zeros((V, V))
+        end = np.zeros(V)
+        for seq in sequences:
+            if len(seq) == 0:
+                continue
+            start[seq[0]] += 1
+            for a, b in zip(seq[:-1], seq[1:]):
+                trans[a, b] += 1
+            end[seq[-1]] += 1
+        lam = smoothing
+        pi = (1 - lam) * _freq(start) + lam / V
+        out = np.concatenate([trans, end[:, None]], axis=1)  # each row: V successors + the end
+        out = (1 - lam) * _freq_rows(out) + lam / (V + 1)
+        return cls(pi, out[:, :V], out[:, V], start > 0, trans > 0)
+
+    def log_prob(self, seq: Sequence[int]) -> float:
+        """log p(P | Pi, A, E) = log Pi[p1] + sum log A[p_k, p_k+1] + log E[p_n]; the empty sequence: log E-free 0."""
+        if len(seq) == 0:
+            return 0.0
+        lp = math.log(self.startprob[seq[0]])
+        for a, b in zip(seq[:-1], seq[1:]):
+            lp += math.log(self.transmat[a, b])
+        return lp + math.log(self.endprob[seq[-1]])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"startprob": self.startprob.tolist(), "transmat": self.transmat.tolist(), "endprob": self.endprob.tolist(),
+                "start_support": self.start_support.astype(int).tolist(), "support": self.support.astype(int).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "MarkovChain":
+        return cls(np.asarray(d["startprob"], float), np.asarray(d["transmat"], float), np.asarray(d["endprob"], float),
+                   np.asarray(d["start_support"], bool), np.asarray(d["support"], bool))
+
+
+def _freq(v: np.ndarray) -> np.ndarray:
+    s = v.sum()
+    return v / s if s > 0 else np.full_like(v, 1.0 / len(v))
+
+
+def _freq_rows(m: np.ndarray) -> np.ndarray:
+    s = m.sum(axis=1, keepdims=True)
+    return np.where(s > 0, m / np.where(s > 0, s, 1.0), 1.0 / m.shape[1])
+
+
+@dataclass
+class TaskLayer:
+    """Task models Lambda_i, the random model Lambda_r and the thresholds Th_i (Li et al. II-C)."""
+
+    symbols: list[str]
+    tasks: list[str]
+    models: list[MarkovChain]
+    random_model: MarkovChain
+    thresholds: np.ndarray
+    smoothing: float
+
+    @classmethod
+    def fit(cls, sequences: Mapping[str, Sequence[Sequence[str]]], *, symbols: Optional[Sequence[str]] = None,
+            smoothing: float = 0.05, threshold: float = 0.0) -> "TaskLayer":
+        """Learn one chain per task from its primitive sequences, and the random model from all of them.
+
+        ``threshold``: Th_i, the same for every task by default: 0 accepts a
+        task only when it explains the sequence better than the random model.
+        """
+        if not sequences or all(len(v) == 0 for v in sequences.values()):
+            raise ValueError("task layer: no task sequences to learn from")
+        if not 0 < smoothing < 1:
+            raise ValueError(f"task smoothing must be in (0, 1), got {smoothing}")
+        syms = sorted({s for seqs in sequences.values() for seq in seqs for s in seq} | set(symbols or ()))
+        if not syms:
+            raise ValueError("task layer: the task sequences hold no primitives")
+        index = {s: i for i, s in enumerate(syms)}
+        tasks = sorted(t for t, v in sequences.items() if len(v))
+        coded = {t: [[index[s] for s in seq] for seq in sequences[t]] for t in tasks}
+        models = [MarkovChain.fit(coded[t], len(syms), smoothing) for t in tasks]
+        rnd = MarkovChain.fit([seq for t in tasks for seq in coded[t]], len(syms), smoothing)
+        return cls(syms, tasks, models, rnd, np.full(len(tasks), float(threshold)), smoothing)
+
+    def encode(self, seq: Iterable[str]) -> list[int]:
+        """Symbols unknown to the task layer are dropped (no model can say anything about them)."""
+        index = {s: i for i, s in enumerate(self.symbols)}
+        return [index[s] for s in seq if s in index]
+
+    def scores(self, seq: Sequence[str]) -> np.ndarray:
+        """Li et al. Eq. 9 for every task: s(i, P_o) = log p(P_o | Lambda_i) - log p(P_o | Lambda_r)."""
+        code = self.encode(seq)
+        r = self.random_model.log_prob(code)
+        return np.array([m.log_prob(code) - r for m in self.models])
+
+    def decide(self, seq: Sequence[str]) -> tuple[Optional[str], float]:
+        """Li et al. Eq. 10: the best task above its threshold, or (None, best score) when rejected."""
+        if not self.encode(seq):
+            return None, 0.0
+        s = self.scores(seq)
+        ok = s > self.thresholds
+        best = int(np.argmax(s))
+        if not ok.any():
+            return None, float(s[best])
+        masked = np.where(ok, s, -np.inf)
+        i = int(np.argmax(masked))
+        return self.tasks[i], float(s[i])
+
+    def predict_next(self, seq: Sequence[str]) -> set[str]:
+        """The primitives some task's training data showed next (the paper's top-down prediction).
+
+        After an empty sequence: the observed first primitives; after the last
+        detected primitive: its observed successors in any task.  Empty set
+        when the data never showed anything after it (the caller then allows all).
+        """
+        code = self.encode(seq)
+        if not code:
+            mask = np.any([m.start_support for m in self.models], axis=0)
+        else:
+            mask = np.any([m.support[code[-1]] for m in self.models], axis=0)
+        return {self.symbols[i] for i in np.flatnonzero(mask)}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": TASKS_FORMAT, "symbols": self.symbols, "tasks": self.tasks, "smoothing": self.smoothing,
+                "thresholds": self.thresholds.tolist(), "models": [m.to_dict() for m in self.models],
+                "random_model": self.random_model.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TaskLayer":
+        if d.get("format") != TASKS_FORMAT:
+            raise ValueError(f"task layer: format must be {TASKS_FORMAT!r}")
+        return cls(list(d["symbols"]), list(d["tasks"]), [MarkovChain.from_dict(m) for m in d["models"]],
+                   MarkovChain.from_dict(d["random_model"]), np.asarray(d["thresholds"], float), float(d["smoothing"]))
