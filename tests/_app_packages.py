@@ -1,0 +1,72 @@
+"""Small sequence packages written on the fly for the web-app tests (real files: MJPG video, CSV, JSON)."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from core.formats import Annotations, CameraSpec, HandTable, Label, SequenceMeta, write_package
+from core.video import FrameWriter
+
+K = [[60.0, 0.0, 32.0], [0.0, 60.0, 24.0], [0.0, 0.0, 1.0]]
+W, H = 64, 48
+
+
+def frame_image(frame: int, cam_index: int) -> np.ndarray:
+    """A frame whose content encodes its index: a bright column at x = frame mod W, row band per camera."""
+    img = np.full((H, W, 3), 40, np.uint8)
+    img[:, frame % W] = 255
+    img[cam_index * 8:(cam_index + 1) * 8, :, 2] = 200
+    return img
+
+
+def write_video(path: Path, frames: int, cam_index: int = 0, fps: float = 15.0, size=(W, H)) -> Path:
+    with FrameWriter(path, fps, size[0], size[1]) as w:
+        for f in range(frames):
+            img = frame_image(f, cam_index)
+            if (img.shape[1], img.shape[0]) != size:
+                import cv2
+
+                img = cv2.resize(img, size)
+            w.write(img)
+    return path
+
+
+def tabletop_package(root: Path, seq_id: str = "tt-1", frames: int = 30, cameras=("cam1", "cam2"), video: bool = True, labels: bool = True) -> Path:
+    """A tabletop package: cameras with MJPG video, a hand track, and (optionally) annotations.json."""
+    root = Path(root)
+    cams = [CameraSpec(id=c, video=f"{c}.avi" if video else None, width=W, height=H, K=K, tilt_deg=20.0, pan_deg=10.0 * i) for i, c in enumerate(cameras)]
+    meta = SequenceMeta(format="actrec.sequence/1", id=seq_id, scenario="tabletop", fps=15.0, frame_count=frames, cameras=cams, hand="hand2d.csv")
+    if video:
+        for i, c in enumerate(cams):
+            write_video(root / c.video, frames, i)
+    xy = {c: np.stack([np.linspace(5, 55, frames), np.full(frames, 20.0)], axis=1) for c in cameras}
+    ann = None
+    if labels:
+        ann = Annotations(sequence=seq_id, revision=0, labels=[
+            Label(id="p1", layer="primitive", label="take", object="cup", start_frame=3, end_frame=10),
+            Label(id="t1", layer="task", label="prepare_tea", start_frame=0, end_frame=frames - 1),
+        ])
+    write_package(root, meta, hand=HandTable(xy), annotations=ann)
+    return root
+
+
+def zip_dir(folder: Path, prefix: str = "", extra: dict | None = None, skip: set | None = None) -> bytes:
+    """Zip a package folder (optionally under ``prefix/``), adding ``extra`` {name: bytes} and leaving out ``skip``."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(Path(folder).rglob("*")):
+            rel = p.relative_to(folder).as_posix()
+            if p.is_file() and rel not in (skip or set()):
+                zf.write(p, prefix + rel)
+        for name, data in (extra or {}).items():
+            zf.writestr(name, data)
+    return buf.getvalue()
+
+
+def meta_json(folder: Path) -> dict:
+    return json.loads((Path(folder) / "sequence.json").read_text())
