@@ -1,0 +1,202 @@
+"""Level-1 trajectory classifiers of Hahn et al. Sec. 3.1 and their fusion (Eq. 2-3).
+
+- :class:`PolynomialClassifier`: a second-order polynomial classifier
+  (Schürmann, "Pattern Classification", 1996, ref. [15] of the paper): the
+  complete quadratic expansion ``p(x) = (1, x_i, x_i x_j for i <= j)`` of the
+  standardised features is mapped to one-hot class targets by least squares,
+  ``A = argmin sum_n |y_n - A^T p(x_n)|^2``; the discriminant vector is
+  ``d(x) = A^T p(x)``.  A tiny ridge term keeps the normal equations
+  solvable when a feature is constant in the training set.
+- :class:`MahalanobisKnownClassifier`: winner-takes-all on the working-action
+  discriminant vector, then the distance of the window to the winner's site
+  is compared with its training statistics, giving ``d_known``.
+- :func:`fuse_discriminants`: Eq. 3 and the final normalisation.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+POLY_FORMAT = "actrec.workcell.polynomial/1"
+
+
+def quadratic_expansion(x: np.ndarray) -> np.ndarray:
+    """Complete second-order polynomial expansion of (n, D) features -> (n, 1 + D + D(D+1)/2).
+
+    Order: constant, linear terms, then products x_i x_j for i <= j (row-major).
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    n, D = x.shape
+    iu, ju = np.triu_indices(D)
+    return np.concatenate([np.ones((n, 1)), x, x[:, iu] * x[:, ju]], axis=1)
+
+
+def normalise_discriminant(d: np.ndarray) -> np.ndarray:
+    """Clip a discriminant vector to [0, 1] and scale it to unit (L1) length.
+
+    The paper's normalised vectors have components in [0, 1] and (Eq. 2)
+    sum to one, e.g. ``(d_trans, 1 - d_trans)``; an all-zero vector becomes
+    uniform.  Works on (..., K) arrays.
+    """
+    d = np.clip(np.asarray(d, dtype=float), 0.0, 1.0)
+    s = d.sum(axis=-1, keepdims=True)
+    k = d.shape[-1]
+    return np.where(s > 1e-12, d / np.where(s > 1e-12, s, 1.0), 1.0 / k)
+
+
+class PolynomialClassifier:
+    """Second-order polynomial classifier fitted by least squares (Schürmann [15], Hahn et al. Sec. 3.1).
+
+    Learned attributes: ``classes_`` (names), ``mean_``/``scale_`` (feature
+    standardisation), ``coef_`` (P, K) mapping the expansion to the K class
+    discriminants.
+    """
+
+    def __init__(self, ridge: float = 1e-6):
+        if not ridge >= 0:
+            raise ValueError(f"ridge must be >= 0, got {ridge!r}")
+        self.ridge = float(ridge)
+        self.classes_: list[str] = []
+        self.mean_ = np.zeros(0)
+        self.scale_ = np.ones(0)
+        self.coef_ = np.zeros((0, 0))
+
+    def fit(self, X: np.ndarray, y: Sequence[str], classes: Sequence[str] | None = None) -> "PolynomialClassifier":
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        y = list(y)
+        if X.shape[0] != len(y):
+            raise ValueError(f"polynomial classifier: {X.shape[0]} feature rows but {len(y)} labels")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("polynomial classifier: training features must be finite")
+        self.classes_ = list(classes) if classes is not None else sorted(set(y))
+        missing = [c for c in self.classes_ if c not in set(y)]
+        if missing:
+            raise ValueError(f"polynomial classifier: no training samples of class(es) {', '.join(missing)}")
+        unknown = sorted(set(y) - set(self.classes_))
+        if unknown:
+            raise ValueError(f"polynomial classifier: training labels {', '.join(unknown)} are not among the classes")
+        self.mean_ = X.mean(axis=0)
+        std = X.std(axis=0)
+        self.scale_ = np.where(std > 1e-12, std, 1.0)
+        P = quadratic_expansion((X - self.mean_) / self.scale_)
+        index = {c: i for i, c in enumerate(self.classes_)}
+        Y = np.zeros((len(y), len(self.classes_)))
+        Y[np.arange(len(y)), [index[c] for c in y]] = 1.0
+        # normal equations of the least-squares mapping, with a ridge for rank safety
+        G = P.T @ P / len(y) + self.ridge * np.eye(P.shape[1])
+        self.coef_ = np.linalg.solve(G, P.T @ Y / len(y))
+        return self
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        """Raw discriminants ``A^T p(x)``: (n, K), rows sum to ~1 (least squares with a constant term)."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return quadratic_expansion((X - self.mean_) / self.scale_) @ self.coef_
+
+    def predict_normalised(self, X: np.ndarray) -> np.ndarray:
+        """Normalised discriminant vectors (components in [0, 1], unit L1 length), (n, K)."""
+        return normalise_discriminant(self.decision_function(X))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": POLY_FORMAT,
+            "ridge": self.ridge,
+            "classes": self.classes_,
+            "mean": self.mean_.tolist(),
+            "scale": self.scale_.tolist(),
+            "coef": self.coef_.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "PolynomialClassifier":
+        if d.get("format") != POLY_FORMAT:
+            raise ValueError(f"polynomial classifier: expected format {POLY_FORMAT!r}, got {d.get('format')!r}")
+        c = cls(float(d["ridge"]))
+        c.classes_ = [str(x) for x in d["classes"]]
+        c.mean_ = np.asarray(d["mean"], dtype=float)
+        c.scale_ = np.asarray(d["scale"], dtype=float)
+        c.coef_ = np.asarray(d["coef"], dtype=float)
+        D = c.mean_.shape[0]
+        P = 1 + D + D * (D + 1) // 2
+        if c.scale_.shape != (D,) or c.coef_.shape != (P, len(c.classes_)):
+            raise ValueError(f"polynomial classifier: coef shape {c.coef_.shape} does not fit {D} features and {len(c.classes_)} classes")
+        return c
+
+
+class MahalanobisKnownClassifier:
+    """Is the recognised working action a known one? (Hahn et al. Sec. 3.1)
+
+    Winner-takes-all on the normalised working-action vector picks site k;
+    the window's minimum distance ``r`` to site k is compared with the
+    training statistics of that distance (mean ``mean_[k]``, standard
+    deviation ``std_[k]``, over the training windows of known motion whose
+    winner was k).  The one-sided Mahalanobis distance
+    ``m = max(0, (r - mean_k) / std_k - margin)`` becomes
+    ``d_known = exp(-m^2 / 2)``: being closer to the site than usual is never
+    evidence of unknown motion.
+    """
+
+    def __init__(self, margin: float = 0.0, min_std: float = 0.01):
+        self.margin = float(margin)
+        self.min_std = float(min_std)
+        self.mean_ = np.zeros(0)
+        self.std_ = np.ones(0)
+
+    def fit(self, d_work: np.ndarray, site_dist: np.ndarray) -> "MahalanobisKnownClassifier":
+        """``d_work`` (n, S) working-action outputs, ``site_dist`` (n, S) window distances, known motion only."""
+        d_work = np.atleast_2d(d_work)
+        site_dist = np.atleast_2d(site_dist)
+        S = site_dist.shape[1]
+        winner = np.argmax(d_work, axis=1)
+        r = site_dist[np.arange(len(winner)), winner]
+        self.mean_ = np.zeros(S)
+        self.std_ = np.ones(S)
+        overall_mean, overall_std = float(r.mean()), float(max(r.std(), self.min_std))
+        for k in range(S):
+            rk = r[winner == k]
+            if rk.size >= 2:
+                self.mean_[k], self.std_[k] = float(rk.mean()), float(max(rk.std(), self.min_std))
+            else:  # a site that never wins in training: fall back to the pooled statistics
+                self.mean_[k], self.std_[k] = overall_mean, overall_std
+        return self
+
+    def mahalanobis(self, d_work: np.ndarray, site_dist: np.ndarray) -> np.ndarray:
+        d_work = np.atleast_2d(d_work)
+        site_dist = np.atleast_2d(site_dist)
+        winner = np.argmax(d_work, axis=1)
+        r = site_dist[np.arange(len(winner)), winner]
+        return (r - self.mean_[winner]) / self.std_[winner]
+
+    def d_known(self, d_work: np.ndarray, site_dist: np.ndarray) -> np.ndarray:
+        """(n,) values in [0, 1]: the first component of the normalised vector d~_known (Eq. 2)."""
+        m = np.maximum(0.0, self.mahalanobis(d_work, site_dist) - self.margin)
+        return np.exp(-0.5 * m * m)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"margin": self.margin, "min_std": self.min_std, "mean": self.mean_.tolist(), "std": self.std_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "MahalanobisKnownClassifier":
+        c = cls(float(d["margin"]), float(d["min_std"]))
+        c.mean_ = np.asarray(d["mean"], dtype=float)
+        c.std_ = np.asarray(d["std"], dtype=float)
+        if c.mean_.shape != c.std_.shape or np.any(c.std_ <= 0):
+            raise ValueError("Mahalanobis classifier: mean and std must have one positive entry per site")
+        return c
+
+
+def fuse_discriminants(d_trans: np.ndarray, d_known: np.ndarray, d_work: np.ndarray) -> np.ndarray:
+    """Hahn et al. Eq. 3 followed by the normalisation to unit length.
+
+    ``d_trans`` (n,) and ``d_known`` (n,) are the first components of the
+    normalised vectors of Eq. 2, ``d_work`` (n, S) the normalised
+    working-action vector.  Returns (n, 2 + S): unknown, transfer, one per site.
+    """
+    d_trans = np.asarray(d_trans, dtype=float).reshape(-1)
+    d_known = np.asarray(d_known, dtype=float).reshape(-1)
+    d_work = np.atleast_2d(d_work)
+    out = np.concatenate(
+        [(1.0 - d_known)[:, None], (d_known * d_trans)[:, None], (d_known * (1.0 - d_trans))[:, None] * d_work], axis=1
+    )
+    return normalise_discriminant(out)

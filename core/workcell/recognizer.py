@@ -1,0 +1,452 @@
+"""WorkcellRecognizer: Hahn et al.'s two-level working-action recogniser behind core.recognizer.Recognizer.
+
+Per frame (one tracked wrist position in, one :class:`WorkcellTrace` out):
+
+1. causal constant-velocity Kalman smoothing of the wrist (:mod:`.smoothing`);
+2. level 1 on the sliding window Z_t (Eq. 1): transfer and working-action
+   polynomial classifiers, the Mahalanobis "known" classifier and the fused,
+   normalised six-class vector d~_output (Eq. 2-3) (:mod:`.classifiers`);
+3. level 2: one CONDENSATION step of the phase particle filter on the cyclic
+   HMM (Eq. 4), particle weight = best LDT match of the state's reference
+   sub-trajectories (Horn-normalised) x d~_output of the state's class
+   (:mod:`.particle_filter`, :mod:`.reference`);
+4. safety mode from d~_unknown and the level-2 matching quality (:mod:`.safety`);
+5. action segments from the state likelihoods (:mod:`.segments`).
+
+Everything about the scene -- the site names and positions, the action
+vocabulary, the order of the working task -- is learned from the training
+packages' ``sites`` and labels; at run time the site positions come from the
+package being recognised.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, Iterator, Optional
+
+import numpy as np
+
+from core.formats import Annotations, Event, FormatError, SequencePackage
+from core.recognizer import ParticleSnapshot, Recognizer, WorkcellTrace
+
+from .classifiers import MahalanobisKnownClassifier, PolynomialClassifier, fuse_discriminants
+from .features import all_windows, site_distances_batch, transfer_features_batch
+from .particle_filter import ParticleParams, PhaseParticleFilter
+from .reference import DEFAULT_TIME_SCALES, ReferenceBank, ReferenceTrajectory
+from .safety import SAFETY, SafetyMonitor, SafetyParams
+from .segments import SegmentExtractor
+from .smoothing import KalmanParams, WristSmoother, smooth_track
+from .task import NON_WORKING, TRANSFER, UNKNOWN, TaskState, build_states, cycle_positions, learn_cycle, site_action_sequence
+
+MODEL_VERSION = "actrec.workcell/1"
+NOT_TRANSFER = "no_transfer"
+
+
+@dataclass(frozen=True)
+class WorkcellParams:
+    """Every setting of the recogniser (defaults: docs/workcell.md explains each choice).
+
+    ``W``: sliding window (Hahn et al.: 8); ``eps``: LDT match threshold in
+    units of the normalised trajectories' RMS radius; ``scale_floor``: the
+    smallest RMS radius (m) a window is scaled by; ``match_power``: the LDT
+    similarity enters the weight to this power; ``phase_bins``: phase grid
+    of the reference bank; ``time_scales``: temporal scalings of the
+    references (-20 % .. +20 %); ``known_margin``: Mahalanobis margin in
+    standard deviations before motion counts as unknown; ``weight_floor``:
+    added to every observation probability so no state dies out entirely;
+    ``confirm_frames``/``min_segment_frames``: segment extraction;
+    ``seed``: the particle filter's random generator.
+    """
+
+    W: int = 8
+    eps: float = 0.5
+    scale_floor: float = 0.01
+    match_power: float = 1.0
+    phase_bins: int = 32
+    time_scales: tuple[float, ...] = DEFAULT_TIME_SCALES
+    known_margin: float = 1.0
+    weight_floor: float = 1e-4
+    ridge: float = 1e-6
+    confirm_frames: int = 2
+    min_segment_frames: int = 3
+    seed: int = 0
+    N: int = 500
+    M: int = 100
+    phase_noise: float = 0.6
+    advance_centre: float = 0.9
+    advance_width: float = 0.04
+    advance_max: float = 0.35
+    init_phase_max: float = 0.3
+    measurement_std: float = 0.012
+    accel_std: float = 4.0
+    enter_unknown: float = 0.5
+    exit_unknown: float = 0.35
+    match_floor: float = 0.0
+    enter_frames: int = 2
+    exit_frames: int = 3
+
+    def __post_init__(self) -> None:
+        if not 3 <= int(self.W) <= 63:
+            raise ValueError(f"window size W must be in 3..63 frames, got {self.W}")
+        if not self.eps > 0:
+            raise ValueError(f"LDT threshold eps must be positive, got {self.eps}")
+        if not self.time_scales or any(not s > 0 for s in self.time_scales):
+            raise ValueError(f"time_scales must be positive factors, got {self.time_scales}")
+        # the sub-parameter objects validate the rest
+        self.particle_params()
+        self.kalman_params()
+        self.safety_params()
+
+    def particle_params(self) -> ParticleParams:
+        return ParticleParams(int(self.N), int(self.M), self.phase_noise, self.advance_centre, self.advance_width, self.advance_max, self.init_phase_max)
+
+    def kalman_params(self) -> KalmanParams:
+        return KalmanParams(self.measurement_std, self.accel_std, max_gap=int(self.W))
+
+    def safety_params(self) -> SafetyParams:
+        return SafetyParams(self.enter_unknown, self.exit_unknown, self.match_floor, int(self.enter_frames), int(self.exit_frames))
+
+    def updated(self, **overrides: Any) -> "WorkcellParams":
+        known = {f.name for f in fields(self)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise ValueError(f"unknown workcell parameter(s) {', '.join(bad)} (known: {', '.join(sorted(known))})")
+        conv: dict[str, Any] = {}
+        for k, v in overrides.items():
+            cur = getattr(self, k)
+            if k == "time_scales":
+                conv[k] = tuple(float(x) for x in (v.split(",") if isinstance(v, str) else v))
+            elif isinstance(cur, int) and not isinstance(cur, bool):
+                if float(v) != int(float(v)):
+                    raise ValueError(f"workcell parameter {k} must be an integer, got {v!r}")
+                conv[k] = int(float(v))
+            else:
+                conv[k] = float(v)
+        return replace(self, **conv)
+
+
+def _frame_labels(ann: Annotations, T: int) -> np.ndarray:
+    labels = np.full(T, None, dtype=object)
+    for lab in ann.layer("action"):
+        labels[lab.start_frame : min(lab.end_frame, T - 1) + 1] = lab.label
+    return labels
+
+
+def _site_array(package: SequencePackage, names: list[str]) -> np.ndarray:
+    sites = package.meta.sites or {}
+    missing = [n for n in names if n not in sites]
+    if missing:
+        raise FormatError(
+            str(package.root / "sequence.json"),
+            "sites",
+            f"sequence {package.id!r} lacks site(s) {', '.join(missing)} the model was trained on (it has: {', '.join(sites) or 'none'})",
+        )
+    return np.array([sites[n] for n in names], dtype=float)
+
+
+def _wrist(package: SequencePackage) -> np.ndarray:
+    if package.limb is None:
+        raise FormatError(str(package.root / "sequence.json"), "limb", f"sequence {package.id!r} has no limb3d observations to recognise")
+    return package.limb.wrist
+
+
+class WorkcellRecognizer(Recognizer):
+    """Hahn et al.'s recogniser.  Learned attributes end in ``_``; ``params`` holds the settings."""
+
+    scenario = "workcell"
+
+    def __init__(self, params: WorkcellParams = WorkcellParams()):
+        self.params = params
+        self.sites_: list[str] = []
+        self.fps_: float = 1.0
+        self.transfer_clf_ = PolynomialClassifier()
+        self.work_clf_ = PolynomialClassifier()
+        self.known_clf_ = MahalanobisKnownClassifier()
+        self.states_: list[TaskState] = []
+        self.durations_s_: np.ndarray = np.zeros(0)
+        self.references_: list[list[ReferenceTrajectory]] = []
+
+    # ------------------------------------------------------------------ training
+    @classmethod
+    def fit(cls, samples: list[tuple[SequencePackage, Annotations]], *, camera: Optional[str] = None, **params: Any) -> "WorkcellRecognizer":
+        """Learn classifiers, the cyclic task and the reference trajectories from labeled sequences."""
+        cfg = WorkcellParams().updated(**params)
+        if not samples:
+            raise ValueError("workcell training needs at least one labeled sequence")
+        W = cfg.W
+        self = cls(cfg)
+        site_order: list[str] = []
+        for pkg, _ in samples:
+            if not pkg.meta.sites:
+                raise ValueError(f"training sequence {pkg.id!r} has no sites in its sequence.json")
+            for n in pkg.meta.sites:
+                if n not in site_order:
+                    site_order.append(n)
+        fps_values = {round(pkg.meta.fps, 6) for pkg, _ in samples}
+        if len(fps_values) > 1:
+            raise ValueError(f"training sequences must share one frame rate, got {sorted(fps_values)}")
+        self.fps_ = float(samples[0][0].meta.fps)
+        labelled: set[str] = set()
+        per_seq = []
+        for pkg, ann in samples:
+            T = pkg.meta.frame_count
+            labels = _frame_labels(ann, T)
+            acts = {l.label for l in ann.layer("action")}
+            for a in sorted(acts - set(NON_WORKING)):
+                if a not in (pkg.meta.sites or {}):
+                    raise ValueError(f"action label {a!r} of training sequence {pkg.id!r} names no site of that package (sites: {', '.join(pkg.meta.sites or {})})")
+            labelled |= acts - set(NON_WORKING)
+            track = smooth_track(_wrist(pkg), 1.0 / pkg.meta.fps, cfg.kalman_params())
+            per_seq.append((pkg, ann, labels, track))
+        unlabelled = [s for s in site_order if s not in labelled]
+        if unlabelled:
+            raise ValueError(f"site(s) {', '.join(unlabelled)} have no action labels in the training sequences; label them or remove them from sites")
+        self.sites_ = site_order
+
+        # level 1: windows and their labels (label of the window's last frame)
+        Xt, yt, Xw, yw, Dk = [], [], [], [], []
+        for pkg, ann, labels, track in per_seq:
+            sites = _site_array(pkg, self.sites_)
+            wins = all_windows(track, W)
+            ok = np.all(np.isfinite(wins), axis=(1, 2))
+            lab = labels[W - 1 :]
+            tf = transfer_features_batch(wins[ok])
+            sd = site_distances_batch(wins[ok], sites)
+            lab = lab[ok]
+            known = np.array([l is not None and l != UNKNOWN for l in lab], dtype=bool)
+            Xt.append(tf[known])
+            yt += [TRANSFER if l == TRANSFER else NOT_TRANSFER for l in lab[known]]
+            work = np.array([l in self.sites_ for l in lab], dtype=bool)
+            Xw.append(sd[work])
+            yw += list(lab[work])
+            Dk.append(sd[known])
+        Xt_a, Xw_a, Dk_a = np.concatenate(Xt), np.concatenate(Xw), np.concatenate(Dk)
+        if TRANSFER not in yt:
+            raise ValueError("training labels hold no 'transfer' segments; the transfer classifier needs them")
+        self.transfer_clf_ = PolynomialClassifier(cfg.ridge).fit(Xt_a, yt, [TRANSFER, NOT_TRANSFER])
+        self.work_clf_ = PolynomialClassifier(cfg.ridge).fit(Xw_a, yw, self.sites_)
+        self.known_clf_ = MahalanobisKnownClassifier(cfg.known_margin).fit(self.work_clf_.predict_normalised(Dk_a), Dk_a)
+
+        # level 2: the cyclic task, its states, durations and references
+        label_seqs = [[l.label for l in ann.layer("action")] for _, ann, _, _ in per_seq]
+        cycle = learn_cycle(label_seqs)
+        seg_lists = []
+        transfer_after: set[int] = set()
+        for pkg, ann, labels, track in per_seq:
+            segs = [l for l in ann.layer("action") if l.label != UNKNOWN]
+            site_segs = [l for l in segs if l.label != TRANSFER]
+            merged_labels = site_action_sequence([l.label for l in site_segs])
+            pos = cycle_positions(merged_labels, cycle) if merged_labels else []
+            # cycle position of every site segment (consecutive repeats share one)
+            seg_pos: dict[str, int] = {}
+            k = -1
+            prev = None
+            for l in site_segs:
+                if l.label != prev:
+                    k += 1
+                    prev = l.label
+                seg_pos[l.id] = pos[k]
+            assigned = []
+            for l in segs:
+                if l.label == TRANSFER:
+                    before = [s for s in site_segs if s.end_frame < l.start_frame]
+                    after = [s for s in site_segs if s.start_frame > l.end_frame]
+                    if before:
+                        step = seg_pos[before[-1].id]
+                    elif after:
+                        step = (seg_pos[after[0].id] - 1) % len(cycle)
+                    else:
+                        continue
+                    transfer_after.add(step)
+                    assigned.append((l, TRANSFER, step))
+                else:
+                    assigned.append((l, l.label, seg_pos[l.id]))
+            seg_lists.append((pkg, track, assigned))
+        self.states_ = build_states(cycle, transfer_after)
+        index = {(s.action, s.step): i for i, s in enumerate(self.states_)}
+        refs: list[list[ReferenceTrajectory]] = [[] for _ in self.states_]
+        durations: list[list[float]] = [[] for _ in self.states_]
+        prefix = int(math.ceil((W - 1) / min(cfg.time_scales))) + 1
+        for pkg, track, assigned in seg_lists:
+            T = track.shape[0]
+            for lab, action, step in assigned:
+                s = index[(action, step)]
+                durations[s].append((lab.end_frame - lab.start_frame + 1) / pkg.meta.fps)
+                lo = lab.start_frame - prefix
+                idx = np.clip(np.arange(lo, lab.end_frame + 1), 0, T - 1)
+                pts = track[idx]
+                if not np.all(np.isfinite(pts)) or lab.end_frame - lab.start_frame + 1 < 2:
+                    continue  # lost tracking inside the segment: no reference from it
+                refs[s].append(ReferenceTrajectory(pts.copy(), prefix))
+        empty = [self.states_[i].name for i, r in enumerate(refs) if not r]
+        if empty:
+            raise ValueError(f"no usable reference trajectory (fully tracked labeled segment) for state(s) {', '.join(empty)}")
+        self.references_ = refs
+        self.durations_s_ = np.array([float(np.mean(d)) for d in durations])
+        return self
+
+    # ------------------------------------------------------------------ persistence
+    def to_dict(self) -> dict[str, Any]:
+        p = asdict(self.params)
+        p["time_scales"] = list(self.params.time_scales)
+        return {
+            "version": MODEL_VERSION,
+            "params": p,
+            "sites": self.sites_,
+            "fps": self.fps_,
+            "transfer_classifier": self.transfer_clf_.to_dict(),
+            "work_classifier": self.work_clf_.to_dict(),
+            "known_classifier": self.known_clf_.to_dict(),
+            "states": [
+                {
+                    "name": s.name,
+                    "action": s.action,
+                    "step": s.step,
+                    "duration_s": float(self.durations_s_[i]),
+                    "references": [{"prefix": r.prefix, "points": np.round(r.points, 6).tolist()} for r in self.references_[i]],
+                }
+                for i, s in enumerate(self.states_)
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "WorkcellRecognizer":
+        if data.get("version") != MODEL_VERSION:
+            raise ValueError(f"workcell model version {data.get('version')!r} is not {MODEL_VERSION!r}")
+        params = WorkcellParams().updated(**data.get("params", {}))
+        self = cls(params)
+        self.sites_ = [str(s) for s in data["sites"]]
+        self.fps_ = float(data["fps"])
+        self.transfer_clf_ = PolynomialClassifier.from_dict(data["transfer_classifier"])
+        self.work_clf_ = PolynomialClassifier.from_dict(data["work_classifier"])
+        self.known_clf_ = MahalanobisKnownClassifier.from_dict(data["known_classifier"])
+        if self.work_clf_.classes_ != self.sites_:
+            raise ValueError("work classifier classes do not match the model's sites")
+        self.states_, self.references_, durations = [], [], []
+        for s in data["states"]:
+            if s["action"] != TRANSFER and s["action"] not in self.sites_:
+                raise ValueError(f"state {s['name']!r} names action {s['action']!r} that is no site of the model")
+            self.states_.append(TaskState(str(s["name"]), str(s["action"]), int(s["step"])))
+            refs = []
+            for r in s["references"]:
+                pts = np.asarray(r["points"], dtype=float)
+                if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+                    raise ValueError(f"state {s['name']!r}: reference points must be finite (n, 3)")
+                refs.append(ReferenceTrajectory(pts, int(r["prefix"])))
+            if not refs:
+                raise ValueError(f"state {s['name']!r} has no reference trajectory")
+            self.references_.append(refs)
+            durations.append(float(s["duration_s"]))
+        if not self.states_:
+            raise ValueError("workcell model has no states")
+        self.durations_s_ = np.array(durations)
+        return self
+
+    def default_params(self) -> dict[str, Any]:
+        return asdict(self.params)
+
+    # ------------------------------------------------------------------ level 1
+    @property
+    def class_names(self) -> list[str]:
+        """The components of d_output (Eq. 3): unknown, transfer, then one per site."""
+        return [UNKNOWN, TRANSFER] + self.sites_
+
+    def discriminants(self, windows: np.ndarray, sites: np.ndarray) -> np.ndarray:
+        """Hahn et al. Eq. 2-3 for n windows (n, W, 3): the normalised d~_output (n, 2 + S)."""
+        tf = transfer_features_batch(windows)
+        sd = site_distances_batch(windows, sites)
+        d_trans = self.transfer_clf_.predict_normalised(tf)[:, 0]
+        d_work = self.work_clf_.predict_normalised(sd)
+        d_known = self.known_clf_.d_known(d_work, sd)
+        return fuse_discriminants(d_trans, d_known, d_work)
+
+    # ------------------------------------------------------------------ recognition
+    def _class_of_state(self) -> np.ndarray:
+        names = self.class_names
+        return np.array([names.index(s.action) for s in self.states_], dtype=np.int64)
+
+    def _next_state(self) -> np.ndarray:
+        return (np.arange(len(self.states_)) + 1) % len(self.states_)
+
+    def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[WorkcellTrace]:
+        """Recognise a package frame by frame (causal: each trace uses frames up to its own only)."""
+        cfg = self.params.updated(**params) if params else self.params
+        wrist_raw = _wrist(package)
+        sites = _site_array(package, self.sites_)
+        fps = float(package.meta.fps)
+        limb = package.limb.joints
+        W = cfg.W
+        bank = ReferenceBank(self.references_, W, cfg.phase_bins, cfg.time_scales, cfg.scale_floor, frame_ratio=fps / self.fps_)
+        durations_frames = self.durations_s_ * fps
+        pf = PhaseParticleFilter(self._next_state(), durations_frames, cfg.particle_params(), seed=cfg.seed)
+        smoother = WristSmoother(1.0 / fps, cfg.kalman_params())
+        safety = SafetyMonitor(cfg.safety_params())
+        action_names = [TRANSFER] + self.sites_
+        emit = set(action_names)
+        segments = SegmentExtractor(cfg.confirm_frames, cfg.min_segment_frames, emit)
+        class_of_state = self._class_of_state()
+        names = self.class_names
+        state_names = [s.name for s in self.states_]
+        # action_names index of each state's class (transfer = 0, sites follow)
+        action_of_state = class_of_state - 1
+        G = bank.G
+        buf: deque = deque(maxlen=W)
+        T = package.meta.frame_count
+        for t in range(T):
+            z = wrist_raw[t]
+            p = smoother.step(z)
+            buf.append(p)
+            lost = p is None and (smoother.gap > smoother.params.max_gap or not smoother.initialised) and t >= W - 1
+            window = np.array(buf) if len(buf) == W and all(b is not None for b in buf) else None
+            d_out: Optional[np.ndarray] = None
+            quality: Optional[float] = None
+            if window is not None:
+                d_out = self.discriminants(window[None], sites)[0]
+                d_state = d_out[class_of_state]
+
+                def observation(state: np.ndarray, phase: np.ndarray) -> np.ndarray:
+                    bins = bank.phase_bin(phase)
+                    keys, inverse = np.unique(state * G + bins, return_inverse=True)
+                    sims = bank.match(window, keys // G, keys % G, cfg.eps)
+                    match = sims[inverse]
+                    observation.best = float(sims.max())
+                    return (match**cfg.match_power if cfg.match_power != 1.0 else match) * d_state[state] + cfg.weight_floor
+
+                pf.step(observation)
+                quality = observation.best
+            else:
+                pf.step(None, predict_only=True)
+            state_lik = pf.state_likelihood()
+            action_lik = np.bincount(action_of_state, weights=state_lik, minlength=len(action_names))
+            mode, events = safety.step(t, None if d_out is None else float(d_out[0]), quality, lost)
+            action_dict = {a: float(action_lik[i]) for i, a in enumerate(action_names)}
+            elapsed = self._elapsed(pf, action_of_state, durations_frames, len(action_names), action_names)
+            events = events + segments.step(t, action_dict if window is not None else {}, mode == SAFETY, elapsed, safety.start_frame)
+            if t == T - 1:
+                events += segments.finish(t)
+                events += safety.finish(t)
+            yield WorkcellTrace(
+                frame=t,
+                events=events,
+                wrist_raw=np.asarray(z, dtype=float).copy(),
+                wrist=None if p is None else p,
+                elbow=limb[t, 0].copy(),
+                hand=limb[t, 2].copy(),
+                window=window,
+                d_output={} if d_out is None else {n: float(v) for n, v in zip(names, d_out)},
+                particles=ParticleSnapshot(model_names=state_names, model=pf.state.copy(), state=pf.state.copy(), weight=pf.weight.copy(), phase=pf.phase.copy()),
+                state_likelihood={n: float(v) for n, v in zip(state_names, state_lik)},
+                action_likelihood=action_dict,
+                mode=mode,
+            )
+
+    @staticmethod
+    def _elapsed(pf: PhaseParticleFilter, action_of_state: np.ndarray, durations_frames: np.ndarray, n_actions: int, action_names: list[str]) -> dict[str, float]:
+        """Frames each action class is estimated to be under way: weighted mean of phase x duration of its particles."""
+        a = action_of_state[pf.state]
+        w = pf.weight
+        num = np.bincount(a, weights=w * pf.phase * durations_frames[pf.state], minlength=n_actions)
+        den = np.bincount(a, weights=w, minlength=n_actions)
+        return {name: float(num[i] / den[i]) for i, name in enumerate(action_names) if den[i] > 0}
