@@ -181,3 +181,52 @@ def test_bad_parameters_are_named():
         simulate_sequence(1, "p1", "test", 5, video=False)
     with pytest.raises(ValueError, match="disturbance"):
         simulate_sequence(1, "p1", "test", 300, disturbances=["sneeze"], video=False)
+
+
+def test_video_frames_match_the_package(workcell_small_video):
+    from core.video import open_video
+
+    out, packages = workcell_small_video
+    for pkg_dir in packages:
+        pkg = load_package(pkg_dir)  # checks every camera's video exists
+        for cam in pkg.meta.cameras:
+            assert cam.video == f"{cam.id}.avi"
+            with open_video(pkg.video_path(cam.id)) as video:
+                assert video.frame_count == pkg.meta.frame_count
+                assert (video.width, video.height) == (cam.width, cam.height) == (IMAGE_WIDTH, IMAGE_HEIGHT)
+
+
+def test_video_shows_the_limb_where_the_cameras_project_it(workcell_small_video):
+    """The rendered hand sits at the calibrated projection of the true hand point, skin-coloured,
+    in all three views; lighting changes and noise are present."""
+    from core.geometry import Camera
+    from core.sim.workcell_render import static_layers
+    from core.video import open_video
+
+    out, packages = workcell_small_video
+    manifest = {e["id"]: e for e in json.loads((out / "manifest.json").read_text())["sequences"]}
+    pkg = load_package(packages[1])
+    plan = {p["id"]: p for p in dataset_plan(4, small=True)}[pkg.id]
+    sim = simulate_sequence(plan["seed"], plan["person"], plan["split"], plan["frames"], sequence_id=pkg.id,
+                            disturbances=plan["disturbances"], person_seed=4)
+    assert manifest[pkg.id]["disturbances"] == sim.disturbances
+    frames = range(5, pkg.meta.frame_count, 12)
+    for spec in pkg.meta.cameras:
+        cam = Camera.from_spec(spec)
+        background = static_layers(cam)[0].astype(float)
+        hits = 0
+        means = []
+        with open_video(pkg.video_path(spec.id)) as video:
+            for f in frames:
+                img = video.read(f).astype(float)
+                means.append(img.mean())
+                u, v = np.round(cam.project(sim.truth[f, 2])).astype(int)
+                patch = img[v - 1 : v + 2, u - 1 : u + 2].reshape(-1, 3).mean(axis=0)
+                b, g, r = patch
+                changed = np.abs(patch - background[v, u]).sum() > 40
+                hits += bool(r > g + 10 > b + 20 and changed)
+            first, second = video.read(0).astype(float), video.read(1).astype(float)
+        assert hits >= 0.8 * len(frames), spec.id
+        assert max(means) - min(means) > 3.0  # lighting changes over the sequence
+        corner = (slice(0, 40), slice(0, 40))  # static background: only noise (and lighting) differ
+        assert 1.0 < np.std(first[corner] - second[corner]) < 10.0
