@@ -1,0 +1,196 @@
+"""The vision front end: from a package's camera videos to the observations the recognisers read.
+
+- tabletop (Li et al. II-A): per camera, skin-colour hand tracking
+  (:mod:`core.vision.hand_tracker`) -> ``hand2d.csv``; SIFT object
+  recognition from the package's ``templates/<type>.png``
+  (:mod:`core.vision.objects`) -> ``objects.csv``, unless the package
+  brings its own ``objects.csv`` (the paper used labeled objects);
+- workcell (Hahn et al. 2): the hand-forearm model fitted to all calibrated
+  views at once, two hypotheses, winner-takes-all (:mod:`core.vision.limb3d`)
+  -> ``limb3d.csv``.
+
+:func:`detect_observations` fills a loaded package in memory (used by
+``actrec recognize`` on a package with video only); :func:`detect_package`
+writes a copy of the package with the observation files (``actrec detect``).
+Every check on the videos raises :class:`core.formats.FormatError` naming
+the camera.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePackage, open_package, write_package
+from ..geometry import Camera
+from ..video import VideoError, VideoSource, open_video
+from .hand_tracker import HandTracker, HandTrackerConfig
+from .objects import ObjectPresenceTracker, SiftObjectRecognizer, load_templates
+
+TEMPLATES_DIR = "templates"
+
+
+def open_camera_videos(pkg: SequencePackage) -> dict[str, VideoSource]:
+    """Open every camera's video and check it against sequence.json; errors name the camera.
+
+    Raises :class:`FormatError` for a camera listed without its video, a video
+    that is missing or unreadable, or one whose resolution or frame count
+    differs from what sequence.json says.
+    """
+    meta_file = str(pkg.root / "sequence.json")
+    if not pkg.meta.cameras:
+        raise FormatError(meta_file, "cameras", "the package lists no cameras, so there is no video to detect from")
+    sources: dict[str, VideoSource] = {}
+    try:
+        for cam in pkg.meta.cameras:
+            field = f"cameras[{cam.id}].video"
+            if cam.video is None:
+                raise FormatError(meta_file, field, f"camera {cam.id!r} is listed without its video")
+            path = pkg.root / cam.video
+            if not path.exists():
+                raise FormatError(meta_file, field, f"video {cam.video!r} of camera {cam.id!r} not found in the package")
+            try:
+                src = open_video(path, name=f"camera {cam.id!r} video {cam.video!r}")
+            except VideoError as e:
+                raise FormatError(str(path), field, f"unreadable video of camera {cam.id!r}: {e}") from None
+            sources[cam.id] = src
+            if (src.width, src.height) != (cam.width, cam.height):
+                raise FormatError(str(path), field, f"camera {cam.id!r}: the video is {src.width}x{src.height}, "
+                                                    f"sequence.json says {cam.width}x{cam.height}")
+            if src.frame_count != pkg.meta.frame_count:
+                raise FormatError(str(path), field, f"camera {cam.id!r}: the video has {src.frame_count} frames, "
+                                                    f"sequence.json says frame_count {pkg.meta.frame_count}")
+    except BaseException:
+        for s in sources.values():
+            s.close()
+        raise
+    return sources
+
+
+def _read_frame(src: VideoSource, cam_id: str, f: int) -> np.ndarray:
+    try:
+        return src.read(f)
+    except VideoError as e:
+        raise FormatError(str(src.path), f"cameras[{cam_id}].video", f"camera {cam_id!r}: {e}") from None
+
+
+def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, config: Optional[HandTrackerConfig] = None,
+                    progress: Optional[Callable[[int], None]] = None) -> tuple[HandTable, Optional[ObjectTable]]:
+    """Hand tracks per camera and, when the package has templates and no objects.csv, SIFT objects."""
+    T = pkg.meta.frame_count
+    recognizer = None
+    if pkg.objects is None:
+        tdir = pkg.root / TEMPLATES_DIR
+        try:
+            templates = load_templates(tdir)
+        except ValueError as e:
+            raise FormatError(str(tdir), None, str(e)) from None
+        if not templates:
+            raise FormatError(str(pkg.root / "sequence.json"), "objects",
+                              f"a tabletop package with video needs objects.csv or object templates {TEMPLATES_DIR}/<type>.png")
+        try:
+            recognizer = SiftObjectRecognizer(templates)
+        except ValueError as e:
+            raise FormatError(str(tdir), None, str(e)) from None
+    hand_xy: dict[str, np.ndarray] = {}
+    rows = []
+    for cam in pkg.meta.cameras:
+        src = sources[cam.id]
+        tracker = HandTracker(cam.width, cam.height, config)
+        presence = ObjectPresenceTracker(cam.id, recognizer) if recognizer is not None else None
+        xy = np.full((T, 2), np.nan)
+        for f in range(T):
+            frame = _read_frame(src, cam.id, f)
+            obs = tracker.step(frame)
+            if obs.xy is not None:
+                xy[f] = obs.xy
+            if presence is not None:
+                presence.step(frame, tracker.hand_mask())
+            if progress is not None:
+                progress(1)
+        hand_xy[cam.id] = xy
+        if presence is not None:
+            rows.extend(presence.rows())
+    objects = ObjectTable.from_rows(rows) if recognizer is not None else None
+    return HandTable(hand_xy), objects
+
+
+def detect_workcell(pkg: SequencePackage, sources: dict[str, VideoSource], *,
+                    progress: Optional[Callable[[int], None]] = None) -> LimbTable:
+    """The hand-forearm pose per frame from all calibrated views (Hahn et al. 2)."""
+    from .limb3d import track_limb
+
+    cams = []
+    for spec in pkg.meta.cameras:
+        if spec.R is None or spec.t is None:
+            raise FormatError(str(pkg.root / "sequence.json"), f"cameras[{spec.id}].R",
+                              f"camera {spec.id!r} has no extrinsics R, t: 3D pose fitting needs calibrated views")
+        cams.append(Camera.from_spec(spec))
+    if len(cams) < 2:
+        raise FormatError(str(pkg.root / "sequence.json"), "cameras", "3D pose fitting needs at least two calibrated cameras")
+    ids = [c.id for c in pkg.meta.cameras]
+
+    def frames(f: int) -> list[np.ndarray]:
+        return [_read_frame(sources[i], i, f) for i in ids]
+
+    joints = track_limb(frames, cams, pkg.meta.frame_count, progress=progress)
+    return LimbTable(joints)
+
+
+def detect_observations(pkg: SequencePackage) -> SequencePackage:
+    """The package with hand/objects (tabletop) or limb (workcell) detected from its videos.
+
+    The returned package shares ``root`` with the input (the videos stay
+    where they are); its ``meta`` names the observation files so that
+    :func:`core.formats.write_package` can write them.
+    """
+    sources = open_camera_videos(pkg)
+    try:
+        meta = pkg.meta.model_copy(deep=True)
+        if pkg.scenario == "tabletop":
+            hand, objects = detect_tabletop(pkg, sources)
+            meta.hand = meta.hand or "hand2d.csv"
+            if objects is not None:
+                meta.objects = meta.objects or "objects.csv"
+            return replace(pkg, meta=meta, hand=hand, objects=objects if objects is not None else pkg.objects)
+        limb = detect_workcell(pkg, sources)
+        meta.limb = meta.limb or "limb3d.csv"
+        return replace(pkg, meta=meta, limb=limb)
+    finally:
+        for s in sources.values():
+            s.close()
+
+
+def detect_package(package_path: Path, out_dir: Path) -> Path:
+    """Detect a package's observations and write a copy of it under ``out_dir/<sequence-id>/``.
+
+    The copy holds the package's files (videos, templates, annotations) plus
+    the detected ``hand2d.csv``/``objects.csv`` or ``limb3d.csv`` and a
+    ``sequence.json`` naming them.  Returns the copy's directory.
+    """
+    package_path, out_dir = Path(package_path), Path(out_dir)
+    workdir = Path(tempfile.mkdtemp(prefix="actrec-detect-"))
+    try:
+        pkg = open_package(package_path, workdir)
+        target = out_dir / pkg.id
+        if target.resolve() == pkg.root.resolve():
+            raise FormatError(str(out_dir), None, "the output would overwrite the input package; choose another --out")
+        if target.exists() and any(target.iterdir()):
+            raise FormatError(str(target), None, "already exists and is not empty")
+        detected = detect_observations(pkg)
+        tmp = out_dir / f".{pkg.id}.part"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        shutil.copytree(pkg.root, tmp)
+        write_package(tmp, detected.meta, objects=detected.objects, hand=detected.hand, limb=detected.limb)
+        if target.exists():
+            target.rmdir()
+        tmp.rename(target)
+        return target
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
