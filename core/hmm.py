@@ -13,6 +13,12 @@ parameter set is extended by a terminal probability::
               states").  ``A[i, :].sum() + E[i] == 1``: the end is an explicit
               exit, so an observation sequence ``o_1..o_T`` has the likelihood
               ``sum_path Pi[q1] b_q1(o_1) A[q1,q2] ... b_qT(o_T) E[qT]``.
+- ``F[i]``    Li et al.'s own estimate of E, "calculated similar to Pi,
+              except using the last states": the probability that a
+              training segment's *last* frame is in state i (sums to 1 over
+              i).  The particle filter uses it as the probability that a
+              particle in state i has completed the primitive (Eq. 8); the
+              per-frame exit probability above drives the prediction.
 - ``B``       the emission of one observation ``o = (x, y)``: ``x`` the
               continuous dimensions (Li: distance d and speed v) and ``y``
               an optional discrete symbol (Li: the quantised angle gamma).
@@ -103,7 +109,9 @@ def left_right_masks(n_states: int, max_jump: int = 1) -> tuple[np.ndarray, np.n
 class LeftRightHMM:
     """One primitive's HMM: ``startprob_`` Pi (S,), ``transmat_`` A (S, S),
     ``endprob_`` E (S,), ``mixweights_`` c (S, K) over the shared codebook,
-    ``discrete_`` g (S, V) over the discrete symbol (V may be 0).
+    ``discrete_`` g (S, V) over the discrete symbol (V may be 0),
+    ``finalprob_`` F (S,) the distribution of the last frame's state
+    (Li et al.'s "E like Pi from the last states"; None: uniform over E's support).
 
     Rows satisfy ``transmat_[i].sum() + endprob_[i] == 1``.
     """
@@ -114,6 +122,12 @@ class LeftRightHMM:
     mixweights_: np.ndarray
     discrete_: np.ndarray
     n_train_: int = 0
+    finalprob_: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        if self.finalprob_ is None:
+            e = np.asarray(self.endprob_, dtype=float)
+            self.finalprob_ = e / e.sum() if e.sum() > 0 else np.full(e.shape, 1.0 / max(len(e), 1))
 
     @property
     def n_states(self) -> int:
@@ -127,6 +141,7 @@ class LeftRightHMM:
             "endprob": (self.endprob_, (S,)),
             "mixweights": (self.mixweights_, (S, n_codebook)),
             "discrete": (self.discrete_, (S, n_symbols)),
+            "finalprob": (self.finalprob_, (S,)),
         }
         for key, (arr, shape) in shapes.items():
             if arr.shape != shape:
@@ -137,6 +152,8 @@ class LeftRightHMM:
             raise ValueError(f"model {name!r}: startprob must sum to 1")
         if not np.allclose(self.transmat_.sum(axis=1) + self.endprob_, 1.0, atol=1e-6):
             raise ValueError(f"model {name!r}: each transmat row plus its endprob must sum to 1")
+        if not np.isclose(self.finalprob_.sum(), 1.0, atol=1e-6):
+            raise ValueError(f"model {name!r}: finalprob must sum to 1")
         if not np.allclose(self.mixweights_.sum(axis=1), 1.0, atol=1e-6):
             raise ValueError(f"model {name!r}: mixweights rows must sum to 1")
         if n_symbols and not np.allclose(self.discrete_.sum(axis=1), 1.0, atol=1e-6):
@@ -491,6 +508,7 @@ class TiedMixtureHMMSet:
             if s["start"].sum() <= 0:
                 continue  # every segment impossible under this model: keep it as it is
             m.startprob_ = _normalise(np.where(start_mask, s["start"], 0.0))
+            m.finalprob_ = _normalise(np.where(end_mask, s["end"], 0.0))
             trans = np.where(trans_mask, s["trans"], 0.0)
             end = np.where(end_mask, s["end"], 0.0)
             rows = trans.sum(axis=1) + end
@@ -532,6 +550,7 @@ class TiedMixtureHMMSet:
                     "endprob": m.endprob_.tolist(),
                     "mixweights": m.mixweights_.tolist(),
                     "discrete": m.discrete_.tolist(),
+                    "finalprob": m.finalprob_.tolist(),
                     "n_train": m.n_train_,
                 }
                 for name, m in self.models_.items()
@@ -558,6 +577,7 @@ class TiedMixtureHMMSet:
                     mixweights_=np.asarray(md["mixweights"], dtype=float),
                     discrete_=disc,
                     n_train_=int(md.get("n_train", 0)),
+                    finalprob_=np.asarray(md["finalprob"], dtype=float) if "finalprob" in md else None,
                 )
             return cls(np.asarray(doc["codebook_means"], dtype=float), np.asarray(doc["codebook_vars"], dtype=float), models, n_symbols, np.asarray(doc.get("var_floor", [1e-9]), dtype=float))
         except KeyError as e:
@@ -581,7 +601,7 @@ class TiedMixtureHMMSet:
         }
         for i, n in enumerate(self.names):
             m = self.models_[n]
-            for key, arr in (("startprob", m.startprob_), ("transmat", m.transmat_), ("endprob", m.endprob_), ("mixweights", m.mixweights_), ("discrete", m.discrete_)):
+            for key, arr in (("startprob", m.startprob_), ("transmat", m.transmat_), ("endprob", m.endprob_), ("mixweights", m.mixweights_), ("discrete", m.discrete_), ("finalprob", m.finalprob_)):
                 arrays[f"m{i}_{key}"] = arr
         np.savez(path, **arrays)
 
@@ -593,7 +613,8 @@ class TiedMixtureHMMSet:
                 raise ValueError(f"{path}: format must be {HMM_FORMAT!r}")
             models = {}
             for i, n in enumerate(header["names"]):
-                models[n] = LeftRightHMM(*(np.array(z[f"m{i}_{k}"]) for k in ("startprob", "transmat", "endprob", "mixweights", "discrete")), n_train_=int(header["n_train"][i]))
+                models[n] = LeftRightHMM(*(np.array(z[f"m{i}_{k}"]) for k in ("startprob", "transmat", "endprob", "mixweights", "discrete")), n_train_=int(header["n_train"][i]),
+                                         finalprob_=np.array(z[f"m{i}_finalprob"]))
             return cls(np.array(z["codebook_means"]), np.array(z["codebook_vars"]), models, int(header["n_symbols"]), np.array(z["var_floor"]))
 
 
@@ -674,7 +695,8 @@ def _segmental_init(segs, S, masks, means, variances, n_symbols, weight_floor, s
         sym = _normalise_rows(sym + symbol_floor * np.maximum(sym.sum(axis=1, keepdims=True), 1.0) + 1e-3)
     else:
         sym = np.zeros((S, 0))
-    return LeftRightHMM(startprob, trans / rows[:, None], end / rows, mix, sym)
+    final = _normalise(np.where(end_mask, end, 0.0))
+    return LeftRightHMM(startprob, trans / rows[:, None], end / rows, mix, sym, finalprob_=final)
 
 
 def stack_sequences(items: Iterable[tuple[np.ndarray, Optional[np.ndarray]]]) -> list[tuple[np.ndarray, Optional[np.ndarray]]]:

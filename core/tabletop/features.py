@@ -35,23 +35,34 @@ GAMMA_BINS = 3
 MIN_MOTION_FOR_ANGLE = 0.01
 
 
-def object_radius(w: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """The object radius r_i of Li et al. Eq. 2 from its image box: ``r = sqrt(w^2 + h^2) / 2``.
+RADIUS_RULES = ("half_width", "half_diagonal", "mean_half")
 
-    The paper calls r_i "the radius of the object in the image" without
-    saying how it is measured.  We take the radius of the circle that
-    circumscribes the detected box (its half-diagonal), so a tall object has
-    a larger vicinity than a flat one of the same footprint.  That matches
-    the paper's own observation that "the big milk carton" placed near the
-    tea can caused insertions in "take tea" and "put milk" (III-A): a
-    vicinity from the footprint width alone would not grow with the
-    carton's height.  It also keeps the hand inside the vicinity while it
-    manipulates *above* an object (pouring into a cup), which a pure
-    footprint radius with the tilt's flat ellipse (b = r beta sin c_t) misses.
+
+def object_radius(w: np.ndarray, h: np.ndarray, rule: str = "half_width") -> np.ndarray:
+    """The object radius r_i of Li et al. Eq. 2 from its image box (w, h).
+
+    The paper calls r_i "the radius of the object in the image" and does not
+    say how it is measured.  Rules:
+
+    - ``half_width`` (default): ``r = w / 2``.  The vicinity lies on the
+      table plane; an upright object's image width is its footprint diameter
+      almost without foreshortening (Eq. 2's ``cos(arctan(o'_x / f))`` does
+      the rest), while the image height mixes the footprint's foreshortened
+      depth with the object's own height, which says nothing about the
+      footprint (a tall plant would otherwise get a vicinity covering a
+      third of the image).
+    - ``half_diagonal``: ``r = sqrt(w^2 + h^2) / 2``, the circle around the box.
+    - ``mean_half``: ``r = (w + h) / 4``.
     """
     w = np.asarray(w, dtype=float)
     h = np.asarray(h, dtype=float)
-    return 0.5 * np.sqrt(w * w + h * h)
+    if rule == "half_width":
+        return 0.5 * w
+    if rule == "half_diagonal":
+        return 0.5 * np.sqrt(w * w + h * h)
+    if rule == "mean_half":
+        return 0.25 * (w + h)
+    raise ValueError(f"unknown radius rule {rule!r} (known: {', '.join(RADIUS_RULES)})")
 
 
 def quantise_angle(gamma_deg: np.ndarray) -> np.ndarray:
@@ -121,7 +132,8 @@ class ThreadFeatures:
         return np.stack([self.d, self.v], axis=1)
 
 
-def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, beta: float) -> ThreadFeatures:
+def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, beta: float, radius_rule: str = "half_width",
+                    axis_scale: tuple[float, float] = (1.0, 1.0)) -> ThreadFeatures:
     """Li et al. Eq. 2-4 for one object thread over all frames.
 
     - Eq. 2: semi-axes ``a, b`` from the object radius, beta, the focal
@@ -136,16 +148,20 @@ def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, be
       so ``gamma`` keeps its previous value (90 degrees at the start).
       Frames where the hand or the object is unknown get NaN and hold
       ``v`` across the gap (the next ``v`` is the change since the last known ``d``).
+
+    ``axis_scale`` (k_a, k_b) multiplies the semi-axes of Eq. 2; 1 is the
+    paper.  The recogniser learns it per object type (docs/tabletop.md).
     """
     if beta <= 0:
         raise ValueError(f"beta must be positive, got {beta}")
     T = hand_xy.shape[0]
     centre = track.box[:, :2]
-    radius = object_radius(track.box[:, 2], track.box[:, 3])
+    radius = object_radius(track.box[:, 2], track.box[:, 3], radius_rule)
     ok_obj = np.all(np.isfinite(track.box), axis=1)
     ab = np.full((T, 2), np.nan)
     if ok_obj.any():
         ab[ok_obj] = vicinity_ellipses(centre[ok_obj], radius[ok_obj], beta, cam.focal_px, cam.tilt_deg, cam.principal_point)
+    ab = ab * np.asarray(axis_scale, dtype=float)[None, :]
     a, b = ab[:, 0], ab[:, 1]
     rel = hand_xy - centre
     norm = rel / ab  # vicinity-normalised hand position
@@ -223,8 +239,18 @@ def segment_thread(feat: ThreadFeatures, exit_frames: int = 1) -> list[tuple[int
     return segs
 
 
-def package_threads(package: SequencePackage, camera: str, beta: float) -> tuple[np.ndarray, list[ThreadFeatures]]:
-    """Hand positions (T, 2) and one :class:`ThreadFeatures` per object of one camera."""
+def segment_start_kind(track: ObjectTrack, start: int) -> str:
+    """How a segment began (Li et al. II-A): ``"appear"`` when the object was newly detected with the
+    hand already inside (put down), ``"enter"`` when the hand entered the vicinity."""
+    return "appear" if start > 0 and not track.present[start - 1] else "enter"
+
+
+def package_threads(package: SequencePackage, camera: str, beta: float, radius_rule: str = "half_width",
+                    axis_scale: Optional[dict[str, tuple[float, float]]] = None) -> tuple[np.ndarray, list[ThreadFeatures]]:
+    """Hand positions (T, 2) and one :class:`ThreadFeatures` per object of one camera.
+
+    ``axis_scale`` maps an object type to its learned vicinity scale (missing types: 1, 1).
+    """
     try:
         cam = package.meta.camera(camera)
     except KeyError as e:
@@ -236,4 +262,5 @@ def package_threads(package: SequencePackage, camera: str, beta: float) -> tuple
     if hand is None:
         hand = np.full((T, 2), np.nan)
     tracks = object_tracks(package.objects, camera, T)
-    return hand, [thread_features(tr, hand, cam, beta) for tr in tracks]
+    scale = axis_scale or {}
+    return hand, [thread_features(tr, hand, cam, beta, radius_rule, scale.get(tr.type, (1.0, 1.0))) for tr in tracks]

@@ -38,7 +38,7 @@ import numpy as np
 from ..formats import Annotations, Event, SequencePackage
 from ..hmm import TiedMixtureHMMSet
 from ..recognizer import Recognizer, TabletopTrace, VicinityEllipse
-from .features import GAMMA_BINS, ThreadFeatures, package_threads, segment_thread
+from .features import GAMMA_BINS, ThreadFeatures, package_threads, segment_start_kind, segment_thread
 from .spotting import FilterParams, ParticleFilter, SpotterTables
 from .tasks import TaskLayer
 
@@ -62,17 +62,25 @@ class TrainParams:
     """Choices the paper leaves open (defaults and reasons: docs/tabletop.md)."""
 
     beta: float = 3.0  # Li et al. III-A
+    radius_rule: str = "half_width"
+    adapt_vicinity: bool = True
+    vicinity_quantile: float = 0.9
+    vicinity_target: float = 0.9
+    vicinity_max_scale: float = 4.0
+    start_prior: bool = True
+    start_prior_pseudocount: float = 0.0
+    presence_symbol: bool = True
     n_codebook: int = 16
     frames_per_state: float = 3.0
     min_states: int = 2
     max_states: int = 8
-    max_jump: int = 2
+    max_jump: int = 1
     tail_frames: int = 3
     n_iter: int = 25
     background: bool = True
     background_states: int = 1
     min_background_frames: int = 3
-    exit_frames: int = 1
+    exit_frames: int = 3
     task_smoothing: float = 0.05
     task_threshold: float = 0.0
     seed: int = 0
@@ -85,7 +93,10 @@ class TrainParams:
             raise ValueError(f"unknown tabletop training parameter(s): {', '.join(unknown)} (known: {', '.join(known)})")
         out = cls()
         for k, v in params.items():
-            setattr(out, k, type(getattr(out, k))(v))
+            kind = type(getattr(out, k))
+            if kind is bool and isinstance(v, str):
+                v = v.lower() in ("1", "true", "yes")
+            setattr(out, k, kind(v))
         if out.beta <= 0:
             raise ValueError(f"beta must be positive, got {out.beta}")
         if out.min_states < 1 or out.max_states < out.min_states:
@@ -117,25 +128,82 @@ class TrainingData:
     primitives: dict[str, list[tuple[np.ndarray, np.ndarray]]]
     background: list[tuple[np.ndarray, np.ndarray]]
     unmatched: list[str]  # label ids without a pre-segment near their time stamp
+    # (object type, segment start kind) -> model name -> number of training segments
+    start_counts: dict[tuple[str, str], dict[str, int]]
 
 
-def _window_obs(th: ThreadFeatures, f0: int, f1: int) -> tuple[np.ndarray, np.ndarray]:
+def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> dict[str, tuple[float, float]]:
+    """Per object type, how much to widen the Eq. 2 vicinity so the labeled manipulations lie inside it.
+
+    For every primitive label, the hand's closest approach to an object of
+    the label's type in the frames ``[end - tol, end]`` is taken in
+    vicinity-normalised coordinates ``(|h'_x| / a, |h'_y| / b)``; the scale
+    per axis is the ``vicinity_quantile`` of those values over the type's
+    labels divided by ``vicinity_target``, clipped to [1, vicinity_max_scale].
+    It only ever widens: Eq. 2 with beta stays the floor.  Why: the paper's
+    vicinity is a flat table-plane ellipse, while some manipulations happen
+    well above an object (pouring into a cup), where Eq. 2 alone never lets
+    the segment start.
+    """
+    ratios: dict[str, list[tuple[float, float]]] = {}
+    for pkg, ann in samples:
+        hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule)
+        for lab in ann.layer("primitive"):
+            best = None
+            for th in threads:
+                if th.track.type != lab.object:
+                    continue
+                lo, hi = max(0, lab.end_frame - lab.tolerance), lab.end_frame + 1
+                d = th.d[lo:hi]
+                if not np.isfinite(d).any():
+                    continue
+                k = lo + int(np.nanargmin(d))
+                if best is None or th.d[k] < best[0]:
+                    rel = hand[k] - th.track.box[k, :2]
+                    best = (th.d[k], abs(rel[0]) / th.a[k], abs(rel[1]) / th.b[k])
+            if best is not None:
+                ratios.setdefault(lab.object, []).append(best[1:])
+    out = {}
+    for typ, r in sorted(ratios.items()):
+        q = np.quantile(np.asarray(r), tp.vicinity_quantile, axis=0) / tp.vicinity_target
+        k = np.clip(q, 1.0, tp.vicinity_max_scale)
+        out[typ] = (round(float(k[0]), 4), round(float(k[1]), 4))
+    return out
+
+
+def observation_symbols(th: ThreadFeatures, presence: bool) -> np.ndarray:
+    """The discrete observation per frame: the gamma bin (Li et al. Eq. 4), and with ``presence``
+    also whether the object is detected in that frame (``bin + 3 * present``; our addition)."""
+    y = th.gamma_bin.copy()
+    if presence:
+        y = np.where(y >= 0, y + GAMMA_BINS * th.track.present.astype(np.int64), -1)
+    return y
+
+
+def n_observation_symbols(presence: bool) -> int:
+    return GAMMA_BINS * (2 if presence else 1)
+
+
+def _window_obs(th: ThreadFeatures, f0: int, f1: int, presence: bool) -> tuple[np.ndarray, np.ndarray]:
     sl = slice(f0, f1 + 1)
     ok = th.valid[sl]
     x = th.continuous[sl][ok]
-    y = th.gamma_bin[sl][ok]
+    y = observation_symbols(th, presence)[sl][ok]
     return x, y
 
 
-def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> TrainingData:
+def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams,
+                          axis_scale: Optional[dict[str, tuple[float, float]]] = None) -> TrainingData:
     """Cut the labeled primitives (and the background between them) out of the pre-segments of one camera."""
     prims: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     background: list[tuple[np.ndarray, np.ndarray]] = []
     unmatched: list[str] = []
+    start_counts: dict[tuple[str, str], dict[str, int]] = {}
     for pkg, ann in samples:
-        _hand, threads = package_threads(pkg, camera, tp.beta)
+        _hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule, axis_scale)
         segs = [segment_thread(th, tp.exit_frames) for th in threads]
         used: list[list[tuple[int, int]]] = [[] for _ in threads]
+        seg_models: dict[tuple[int, int], set[str]] = {}
         for lab in ann.layer("primitive"):
             best = None
             for i, th in enumerate(threads):
@@ -162,15 +230,19 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
             if f1 < f0:
                 unmatched.append(lab.id)
                 continue
-            x, y = _window_obs(threads[i], f0, f1)
+            x, y = _window_obs(threads[i], f0, f1, tp.presence_symbol)
             if len(x) == 0:
                 unmatched.append(lab.id)
                 continue
             prims.setdefault(primitive_symbol(lab.label, lab.object), []).append((x, y))
             used[i].append((f0, f1))
+            seg_models.setdefault((i, s), set()).add(primitive_symbol(lab.label, lab.object))
         # the rest of every pre-segment is background: motion near an object that is no primitive
         for i, th in enumerate(threads):
             for s, e in segs[i]:
+                counts = start_counts.setdefault((th.track.type, segment_start_kind(th.track, s)), {})
+                for name in seg_models.get((i, s), {BACKGROUND}):
+                    counts[name] = counts.get(name, 0) + 1
                 covered = np.zeros(e - s + 1, dtype=bool)
                 for f0, f1 in used[i]:
                     lo, hi = max(f0, s), min(f1, e)
@@ -183,11 +255,11 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
                         start = k
                     elif not free and start is not None:
                         if k - start >= tp.min_background_frames:
-                            x, y = _window_obs(th, s + start, s + k - 1)
+                            x, y = _window_obs(th, s + start, s + k - 1, tp.presence_symbol)
                             if len(x) >= tp.min_background_frames:
                                 background.append((x, y))
                         start = None
-    return TrainingData(prims, background, unmatched)
+    return TrainingData(prims, background, unmatched, start_counts)
 
 
 def _task_sequences(samples: list[tuple[SequencePackage, Annotations]]) -> dict[str, list[list[str]]]:
@@ -217,7 +289,8 @@ class TabletopRecognizer(Recognizer):
     scenario = "tabletop"
 
     def __init__(self, hmms: TiedMixtureHMMSet, object_primitives: dict[str, list[str]], camera: str, train_params: TrainParams,
-                 tasks: Optional[TaskLayer] = None, has_background: bool = False, info: Optional[dict[str, Any]] = None):
+                 tasks: Optional[TaskLayer] = None, has_background: bool = False, info: Optional[dict[str, Any]] = None,
+                 axis_scale: Optional[dict[str, tuple[float, float]]] = None, start_prior: Optional[dict[str, dict[str, dict[str, int]]]] = None):
         self.hmms_ = hmms
         self.object_primitives_ = {k: list(v) for k, v in object_primitives.items()}
         self.camera_ = camera
@@ -225,6 +298,8 @@ class TabletopRecognizer(Recognizer):
         self.tasks_ = tasks
         self.has_background_ = has_background
         self.info_ = dict(info or {})
+        self.axis_scale_ = {k: (float(v[0]), float(v[1])) for k, v in (axis_scale or {}).items()}
+        self.start_prior_ = {t: {k: dict(c) for k, c in kinds.items()} for t, kinds in (start_prior or {}).items()}
         for t, names in self.object_primitives_.items():
             for n in names:
                 if n not in hmms.models_:
@@ -256,7 +331,8 @@ class TabletopRecognizer(Recognizer):
                 raise ValueError(f"package {pkg.id!r} has no hand observations (hand2d.csv); run detection first")
         if not any(ann.layer("primitive") for _, ann in samples):
             raise ValueError("the annotations hold no primitive labels to train on")
-        data = extract_training_data(samples, camera, tp)
+        axis_scale = learn_vicinity_scale(samples, camera, tp) if tp.adapt_vicinity else {}
+        data = extract_training_data(samples, camera, tp, axis_scale)
         if not data.primitives:
             raise ValueError(f"no labeled primitive lies in an object vicinity of camera {camera!r}: nothing to train on")
         sequences: dict[str, list[tuple[np.ndarray, np.ndarray]]] = dict(sorted(data.primitives.items()))
@@ -268,7 +344,7 @@ class TabletopRecognizer(Recognizer):
         if background:
             sequences[BACKGROUND] = data.background
             n_states[BACKGROUND] = tp.background_states
-        hmms, report = TiedMixtureHMMSet.fit(sequences, n_states=n_states, n_codebook=tp.n_codebook, n_symbols=GAMMA_BINS,
+        hmms, report = TiedMixtureHMMSet.fit(sequences, n_states=n_states, n_codebook=tp.n_codebook, n_symbols=n_observation_symbols(tp.presence_symbol),
                                             max_jump=tp.max_jump, n_iter=tp.n_iter, seed=tp.seed)
         object_primitives: dict[str, list[str]] = {}
         for name in data.primitives:
@@ -278,6 +354,11 @@ class TabletopRecognizer(Recognizer):
         tasks = None
         if task_seqs:
             tasks = TaskLayer.fit(task_seqs, symbols=list(data.primitives), smoothing=tp.task_smoothing, threshold=tp.task_threshold)
+        start_prior: dict[str, dict[str, dict[str, int]]] = {}
+        if tp.start_prior:
+            for (typ, kind), counts in sorted(data.start_counts.items()):
+                if typ in object_primitives:
+                    start_prior.setdefault(typ, {})[kind] = dict(sorted(counts.items()))
         info = {
             "n_sequences": len(samples),
             "n_segments": {k: len(v) for k, v in sequences.items()},
@@ -286,7 +367,7 @@ class TabletopRecognizer(Recognizer):
             "em_iterations": report.n_iter,
             "em_log_likelihood": report.log_likelihood[-1] if report.log_likelihood else None,
         }
-        return cls(hmms, object_primitives, camera, tp, tasks, background, info)
+        return cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
 
     def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
         """Replace the task layer by one learned from these primitive sequences (task -> list of symbol lists)."""
@@ -304,6 +385,8 @@ class TabletopRecognizer(Recognizer):
             "background": self.has_background_,
             "hmms": self.hmms_.to_dict(),
             "tasks": None if self.tasks_ is None else self.tasks_.to_dict(),
+            "axis_scale": {k: list(v) for k, v in self.axis_scale_.items()},
+            "start_prior": self.start_prior_,
             "info": self.info_,
         }
 
@@ -319,7 +402,8 @@ class TabletopRecognizer(Recognizer):
         tp = TrainParams.from_params(data["train_params"])
         hmms = TiedMixtureHMMSet.from_dict(data["hmms"])
         tasks = TaskLayer.from_dict(data["tasks"]) if data.get("tasks") else None
-        return cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"))
+        return cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"),
+                   {k: tuple(v) for k, v in dict(data.get("axis_scale") or {}).items()}, data.get("start_prior"))
 
     # -- recognition ------------------------------------------------------------
 
@@ -350,16 +434,30 @@ class TabletopRecognizer(Recognizer):
         fp.validate()
         return fp, p
 
-    def _allowed(self, obj_type: str, detected: list[str], top_down: bool) -> Optional[np.ndarray]:
-        """The top-down path (Li et al. Fig. 1a): only primitives the task layer predicts next may start."""
-        if not top_down or self.tasks_ is None:
-            return None
+    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool) -> np.ndarray:
+        """The probabilities with which particles start each model of an object's filter in a new segment.
+
+        - Learned start prior (our addition, ``start_prior``): how often each
+          model began a training segment that started the same way
+          (``"enter"`` or ``"appear"``, Li et al. II-A's two start rules),
+          plus a pseudo-count; uniform without training counts.
+        - Top-down path (Li et al. Fig. 1a, ``top_down=True``): primitives the
+          task layer does not predict next get probability 0; when it
+          predicts none of this object's primitives, all stay possible.
+        """
         names = self.tables(obj_type).names
-        predicted = self.tasks_.predict_next(detected)
-        mask = np.array([n == BACKGROUND or n in predicted for n in names])
-        if not any(n in predicted for n in names if n != BACKGROUND):
-            return None  # nothing predicted for this object: fall back to all its primitives
-        return mask
+        counts = self.start_prior_.get(obj_type, {}).get(kind)
+        if counts:
+            prior = np.array([counts.get(n, 0) + self.train_params_.start_prior_pseudocount for n in names], dtype=float)
+            if prior.sum() <= 0:
+                prior = np.ones(len(names))
+        else:
+            prior = np.ones(len(names))
+        if top_down and self.tasks_ is not None:
+            predicted = self.tasks_.predict_next(detected)
+            if any(n in predicted for n in names if n != BACKGROUND):
+                prior = prior * np.array([n == BACKGROUND or n in predicted for n in names], dtype=float)
+        return prior / prior.sum()
 
     def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:
         """Recognise one camera of a package frame by frame (Li et al. II, Fig. 1a)."""
@@ -372,8 +470,9 @@ class TabletopRecognizer(Recognizer):
             raise ValueError(f"unknown camera {camera!r} for package {package.id!r} (cameras: {', '.join(package.meta.camera_ids)})")
         rng = np.random.default_rng(int(p["seed"]))
         max_per_segment = int(p["max_per_segment"])
-        hand, threads = package_threads(package, camera, self.train_params_.beta)
+        hand, threads = package_threads(package, camera, self.train_params_.beta, self.train_params_.radius_rule, self.axis_scale_)
         T = package.meta.frame_count
+        symbols = [observation_symbols(th, self.train_params_.presence_symbol) for th in threads]
         seg_of = []
         for th in threads:
             lab = np.full(T, -1, dtype=np.int64)
@@ -403,11 +502,11 @@ class TabletopRecognizer(Recognizer):
                     filters[i] = ParticleFilter(self.tables(typ), fp, rng)
                 pf = filters[i]
                 if new_segment:
-                    pf.reset(self._allowed(typ, detected, bool(p["top_down"])))
+                    pf.reset(self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"])))
                     fired[i] = set()
                 if not th.valid[t]:
                     continue  # no hand this frame: the filter waits
-                pend = pf.step(th.continuous[t], int(th.gamma_bin[t]))
+                pend = pf.step(th.continuous[t], int(symbols[i][t]))
                 trace.particles[obj] = pf.snapshot()
                 names = pf.tables.names
                 best_k, best_v = -1, fp.threshold

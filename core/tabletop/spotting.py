@@ -40,7 +40,9 @@ class SpotterTables:
 
     ``cum_start`` (P, S) cumulative Pi; ``cum_trans`` (P, S, S) cumulative
     rows of A renormalised given the primitive continues (``A / (1 - E)``);
-    ``endprob`` (P, S) E; ``mean``/``var`` (P, S, D) the per-state Gaussian of
+    ``endprob`` (P, S) E, the per-frame exit probability; ``finalprob`` (P, S)
+    the probability that a particle in that state has completed the
+    primitive (Li et al.'s E estimated from the last states); ``mean``/``var`` (P, S, D) the per-state Gaussian of
     Eq. 7; ``log_sym`` (P, S, V) the discrete (gamma) emission;
     ``reports`` (P,) whether the model is a primitive that produces events
     (False for a background model).  Padded states are unreachable.
@@ -51,6 +53,7 @@ class SpotterTables:
     cum_start: np.ndarray
     cum_trans: np.ndarray
     endprob: np.ndarray
+    finalprob: np.ndarray
     mean: np.ndarray
     var: np.ndarray
     log_sym: np.ndarray
@@ -71,6 +74,7 @@ class SpotterTables:
         cum_start = np.ones((P, S))
         cum_trans = np.ones((P, S, S))
         endprob = np.ones((P, S))  # padded states end at once (never reached anyway)
+        finalprob = np.zeros((P, S))
         mean = np.zeros((P, S, D))
         var = np.ones((P, S, D))
         log_sym = np.zeros((P, S, V))
@@ -86,6 +90,7 @@ class SpotterTables:
             cont[always_end] = np.eye(s)[always_end]
             cum_trans[p, :s, :s] = np.cumsum(cont, axis=1)
             endprob[p, :s] = m.endprob_
+            finalprob[p, :s] = m.finalprob_
             mu, v = hmms.effective_gaussians(name)
             mean[p, :s], var[p, :s] = mu, v
             if hmms.n_symbols:
@@ -94,7 +99,7 @@ class SpotterTables:
         cum_start[:, -1] = 1.0
         cum_trans[:, :, -1] = 1.0
         rep = np.ones(P, dtype=bool) if reports is None else np.asarray(reports, dtype=bool)
-        return cls(list(names), n_states, cum_start, cum_trans, endprob, mean, var, log_sym, rep)
+        return cls(list(names), n_states, cum_start, cum_trans, endprob, finalprob, mean, var, log_sym, rep)
 
 
 @dataclass
@@ -156,16 +161,25 @@ class ParticleFilter:
         self.theta = np.ones((N, D))
         self.weight = np.full(N, 1.0 / N)
         self.started = False
-        self.allowed = np.ones(tables.n_models, dtype=bool)
+        self.prior_cum = np.cumsum(np.full(tables.n_models, 1.0 / tables.n_models))
 
-    def reset(self, allowed: Optional[np.ndarray] = None) -> None:
-        """Start a new segment: every particle is fresh at the next step."""
+    def reset(self, prior: Optional[np.ndarray] = None) -> None:
+        """Start a new segment: every particle is fresh at the next step.
+
+        ``prior`` (P,) the probabilities with which a restarting particle
+        draws each primitive ("the current possible primitives of this
+        object"); None: uniform.  Zeros forbid a primitive.
+        """
         self.started = False
         self.term[:] = True
         self.weight[:] = 1.0 / self.params.n_particles
-        self.allowed = np.ones(self.tables.n_models, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
-        if not self.allowed.any():
-            raise ValueError("no primitive allowed to start")
+        P = self.tables.n_models
+        pr = np.full(P, 1.0 / P) if prior is None else np.asarray(prior, dtype=float)
+        if pr.shape != (P,) or np.any(pr < 0) or not np.isfinite(pr).all() or pr.sum() <= 0:
+            raise ValueError(f"primitive prior must be {P} non-negative numbers with a positive sum")
+        cum = np.cumsum(pr / pr.sum())
+        cum[-1] = 1.0
+        self.prior_cum = cum
 
     def _draw_theta(self, n: int) -> np.ndarray:
         D = self.theta.shape[1]
@@ -204,8 +218,7 @@ class ParticleFilter:
         # terminated and fresh particles: a new primitive among the possible ones, q from Pi, fresh theta
         n_new = int(restart.sum())
         if n_new:
-            choices = np.flatnonzero(self.allowed)
-            p = choices[rng.integers(0, len(choices), size=n_new)]
+            p = np.minimum(np.searchsorted(self.prior_cum, rng.random(n_new), side="right"), t.n_models - 1)
             self.prim[restart] = p
             self.state[restart] = _categorical(t.cum_start[p], rng.random(n_new))
             self.theta[restart] = self._draw_theta(n_new)
@@ -232,14 +245,18 @@ class ParticleFilter:
         self.weight = w / w.sum()
 
     def end_probability(self) -> np.ndarray:
-        """Li et al. Eq. 8, per primitive: the weight of particles of that primitive that end now.
+        """Li et al. Eq. 8, per primitive: the weight of the particles of that primitive that have completed it.
 
-        We sum ``w * E[p, q]`` (the expectation of the sampled terminal flag,
-        a Rao-Blackwellised Eq. 8) rather than the weights of particles whose
-        sampled flag is 1: same expectation, less sampling noise.
+        A particle in state q of primitive p counts with the probability
+        ``F[p, q]`` that a primitive's last frame is in q (Li et al.'s E,
+        estimated like Pi from the last states; for a left-right model it is
+        1 in the last state): ``Pend(p) = sum_n w_n F[p_n, q_n]``.  Using the
+        per-frame exit probability instead would cap Pend at E of the last
+        state (1 / its mean duration), below the paper's threshold for any
+        state longer than 5 frames.
         """
         t = self.tables
-        return np.bincount(self.prim, weights=self.weight * t.endprob[self.prim, self.state], minlength=t.n_models)
+        return np.bincount(self.prim, weights=self.weight * t.finalprob[self.prim, self.state], minlength=t.n_models)
 
     def step(self, x: np.ndarray, y: int) -> np.ndarray:
         """One frame: select, predict, update; returns the end probabilities (P,)."""
@@ -335,5 +352,5 @@ class LoopParticleFilter:
         self.weight = [v / tot for v in w]
         pend = [0.0] * P
         for s, w in zip(self.parts, self.weight):
-            pend[s[0]] += w * t.endprob[s[0], s[1]]
+            pend[s[0]] += w * t.finalprob[s[0], s[1]]
         return pend
