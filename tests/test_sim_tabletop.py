@@ -212,3 +212,69 @@ def test_bad_arguments_are_named():
         tt.simulate_sequence(1, "p1", "make_soup", 1)
     with pytest.raises(ValueError, match="repetition"):
         tt.simulate_sequence(1, "p1", "prepare_tea", 0)
+
+
+# ---------------------------------------------------------------------------
+# rendered video
+# ---------------------------------------------------------------------------
+
+
+def test_video_frames_match_the_package(tabletop_small_video):
+    import cv2
+
+    from core.video import open_video
+
+    out, roots = tabletop_small_video
+    for root in roots:
+        pkg = load_package(root)
+        assert [c.video for c in pkg.meta.cameras] == ["cam1.avi", "cam2.avi", "cam3.avi", "cam4.avi"]
+        for cam in pkg.meta.cameras:
+            with open_video(pkg.video_path(cam.id)) as v:
+                assert (v.frame_count, v.width, v.height) == (pkg.meta.frame_count, 320, 240)
+        for t in tt.OBJECT_TYPES:
+            img = cv2.imread(str(root / "templates" / f"{t}.png"))
+            assert img is not None and img.shape[0] > 100
+
+
+def test_video_shows_the_hand_where_the_truth_says(tea_sim):
+    """The skin mask of the operative hand covers its noise-free projection; the light changes."""
+    frames, masks = zip(*tt_render_frames(tea_sim, "cam2", hand_mask=True))
+    uv = tea_sim.hand_uv_true["cam2"]
+    objects = tea_sim.objects.for_camera("cam2")
+    shown = 0
+    for f in range(tea_sim.frame_count):
+        x, y = uv[f]
+        if masks[f][int(y), int(x)] > 0:
+            shown += 1
+            continue
+        # hidden: only behind a standing object or the object in the hand
+        boxes = objects.xywh[objects.frame == f]
+        behind = np.any((np.abs(boxes[:, 0] - x) <= boxes[:, 2] / 2 + 2) & (np.abs(boxes[:, 1] - y) <= boxes[:, 3] / 2 + 2))
+        assert behind or tea_sim.object_held[f].any(), f
+    assert shown > 0.5 * tea_sim.frame_count
+    skin = np.asarray(frames[0], float)[np.asarray(masks[0]) > 0].mean(axis=0)
+    b, g, r = skin
+    assert r > g > b  # skin tone
+    # lighting changes over the sequence
+    means = np.array([f.mean() for f in frames])
+    assert means.max() / means.min() > 1.05
+
+
+def test_rendering_is_deterministic_and_textured(tea_sim):
+    a = [f.copy() for f, _ in zip(tt_render_frames(tea_sim, "cam4"), range(5))]
+    b = [f.copy() for f, _ in zip(tt_render_frames(tea_sim, "cam4"), range(5))]
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    from core.sim.tabletop_render import object_texture, template_image
+
+    textures = [object_texture(t, 1) for t in tt.OBJECT_TYPES]
+    for i in range(len(textures)):
+        for j in range(i + 1, len(textures)):
+            assert np.abs(textures[i].astype(int) - textures[j].astype(int)).mean() > 20
+    assert not np.array_equal(object_texture("cup", 1), object_texture("cup", 2))
+    assert template_image("cup", 1).std() > 20
+
+
+def tt_render_frames(sim, camera, hand_mask=False):
+    from core.sim.tabletop_render import render_frames
+
+    return render_frames(sim, camera, hand_mask=hand_mask)

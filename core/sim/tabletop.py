@@ -317,6 +317,9 @@ class _Choreography:
         self.person = person
         self.pos: list[np.ndarray] = [np.asarray(start, float)]
         self.tilt: list[float] = [0.0]  # wrist roll of the hand (radians), tilts a held container
+        self.tilt_dir = np.array([0.0, -1.0])  # horizontal direction the container's top leans to
+        self.tilt_dirs: list[np.ndarray] = [self.tilt_dir]
+        self.sugar_flags: list[bool] = [False]
         self.objects = {k: np.asarray(v, float) for k, v in objects.items()}  # current base positions
         self.held: Optional[str] = None
         self.held_offset = np.zeros(3)
@@ -333,6 +336,12 @@ class _Choreography:
     @property
     def here(self) -> np.ndarray:
         return self.pos[-1]
+
+    def _append(self, pos: np.ndarray, tilt: float) -> None:
+        self.pos.append(pos)
+        self.tilt.append(tilt)
+        self.tilt_dirs.append(self.tilt_dir)
+        self.sugar_flags.append(self.carrying_sugar)
 
     def vary(self, value: float, spread: float = 1.0) -> float:
         """``value`` with the person's repetition-to-repetition variation."""
@@ -370,8 +379,7 @@ class _Choreography:
         t0 = self.tilt[-1]
         t1 = t0 if tilt_to is None else tilt_to
         for k in range(n):
-            self.pos.append(path[k])
-            self.tilt.append(t0 + (t1 - t0) * s[k])
+            self._append(path[k], t0 + (t1 - t0) * s[k])
 
     def dwell(self, seconds: float, drift: float = 0.004) -> None:
         n = self.frames(self.vary(seconds, 0.8))
@@ -379,8 +387,7 @@ class _Choreography:
         walk = np.cumsum(self.rng.normal(0, drift / math.sqrt(n), size=(n, 3)), axis=0)
         walk -= np.linspace(0, 1, n)[:, None] * walk[-1]  # come back to the start point
         for k in range(n):
-            self.pos.append(base + walk[k])
-            self.tilt.append(self.tilt[-1])
+            self._append(base + walk[k], self.tilt[-1])
 
     def detach(self, obj: str) -> None:
         """The object leaves the table from the next frame on and moves with the hand."""
@@ -460,6 +467,7 @@ class _Choreography:
             pose = tb + d * (tk.radius + hk.radius + 0.02) + np.array([0, 0, tk.height + 0.5 * hk.height + self.vary(0.05)])
             max_tilt, hold = math.radians(self.rng.uniform(80, 110)), self.vary(self.person.pour_hold_s)
         self.move(pose)
+        self.tilt_dir = -d[:2]
         # tilting swings the hand centre towards the target and a little down
         tilted = self.here - d * 0.025 + np.array([0, 0, -0.02])
         self.move(tilted, seconds=0.5, arc=0.0, bulge=0.0, tilt_to=max_tilt)
@@ -471,8 +479,7 @@ class _Choreography:
         for k in range(1, n + 1):
             w = 2 * math.pi * freq * k / FPS + phase
             env = math.sin(math.pi * k / n)
-            self.pos.append(base + env * sway * np.array([math.cos(w), math.sin(w), 0.5 * math.sin(2 * w)]))
-            self.tilt.append(max_tilt)
+            self._append(base + env * sway * np.array([math.cos(w), math.sin(w), 0.5 * math.sin(2 * w)]), max_tilt)
         self.move(pose + np.array([0, 0, 0.01]), seconds=0.5, arc=0.0, bulge=0.0, tilt_to=0.0)
         end = self.frame
         self.primitives.append(_PrimitiveRecord("water" if target == "plant" else "pour", target, start, end))
@@ -582,6 +589,8 @@ class SimulatedSequence:
     object_base: np.ndarray
     object_held: np.ndarray
     hand_uv_true: dict[str, np.ndarray]
+    hand_tilt_dir: np.ndarray
+    hand_holds_sugar: np.ndarray
     texture_seed: int = 1
     manifest_extra: dict = field(default_factory=dict)
 
@@ -758,7 +767,8 @@ def simulate_sequence(
     return SimulatedSequence(
         meta=meta, objects=ObjectTable.from_rows(rows), hand=HandTable(hand_xy), annotations=ann, person=p, task=task,
         repetition=repetition, layout=layout, variant=variant, seed=seed, cameras=cams, object_ids=ids, object_types=types,
-        hand_xyz=hand, hand_tilt=tilt, object_base=base, object_held=held, hand_uv_true=uv_true, texture_seed=seed,
+        hand_xyz=hand, hand_tilt=tilt, object_base=base, object_held=held, hand_uv_true=uv_true,
+        hand_tilt_dir=np.asarray(ch.tilt_dirs), hand_holds_sugar=np.asarray(ch.sugar_flags), texture_seed=seed,
     )
 
 
