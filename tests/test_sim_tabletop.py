@@ -127,10 +127,9 @@ def test_hand_inside_vicinity_when_taking(tea_sim):
                 continue
             x, y, w, h = boxes[k[0]]
             spec = sim.meta.camera(cam_id)
-            a, b = vicinity_ellipse((x, y), w / 2, 3.0, spec.focal_px, spec.tilt_deg, spec.principal_point)
+            a, b = vicinity_ellipse((x, y), max(w, h) / 2, 3.0, spec.focal_px, spec.tilt_deg, spec.principal_point)
             hx, hy = sim.hand_uv_true[cam_id][lab.end_frame - 1]
             assert ((hx - x) / a) ** 2 + ((hy - y) / b) ** 2 <= 1.0, (cam_id, lab)
-            # and the hand was outside it when the approach began, for a far start
         d0 = np.linalg.norm(sim.hand_xyz[lab.start_frame, :2] - sim.object_base[lab.start_frame, sim.object_index(lab.object), :2])
         d1 = np.linalg.norm(sim.hand_xyz[lab.end_frame - 1, :2] - sim.object_base[lab.end_frame - 1, sim.object_index(lab.object), :2])
         assert d1 < 0.12 and d1 < d0

@@ -463,9 +463,13 @@ class _Choreography:
             pose = tb + d * (tk.radius + 0.05) + np.array([0, 0, self.vary(0.19)])
             max_tilt, hold = math.radians(self.rng.uniform(75, 100)), self.vary(self.person.pour_hold_s * 1.6)
         else:
+            # held at grasp height g, the container's mouth is (height - g) from the hand; tilted, it
+            # reaches over the cup: stand off by that much, just above the rim
             hk = OBJECT_KINDS[container]
-            pose = tb + d * (tk.radius + hk.radius + 0.02) + np.array([0, 0, tk.height + 0.5 * hk.height + self.vary(0.05)])
+            mouth = hk.height - float(self.held_offset[2])
             max_tilt, hold = math.radians(self.rng.uniform(80, 110)), self.vary(self.person.pour_hold_s)
+            reach = tk.radius * 0.5 + mouth * math.sin(max_tilt) + 0.025
+            pose = tb + d * reach + np.array([0, 0, tk.height + hk.radius + self.vary(0.03)])
         self.move(pose)
         self.tilt_dir = -d[:2]
         # tilting swings the hand centre towards the target and a little down
