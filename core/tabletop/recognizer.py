@@ -82,7 +82,8 @@ class TrainParams:
     min_background_frames: int = 3
     exit_frames: int = 3
     task_smoothing: float = 0.05
-    task_threshold: float = 0.0
+    task_threshold_fraction: float = 0.5
+    task_threshold_quantile: float = 0.1
     seed: int = 0
 
     @classmethod
@@ -338,8 +339,10 @@ class TabletopRecognizer(Recognizer):
         sequences: dict[str, list[tuple[np.ndarray, np.ndarray]]] = dict(sorted(data.primitives.items()))
         n_states: dict[str, int] = {}
         for name, segs in sequences.items():
-            med = float(np.median([len(x) for x, _ in segs]))
-            n_states[name] = int(np.clip(round(med / tp.frames_per_state), tp.min_states, tp.max_states))
+            lengths = [len(x) for x, _ in segs]
+            want = int(np.clip(round(float(np.median(lengths)) / tp.frames_per_state), tp.min_states, tp.max_states))
+            # a strict left-right model needs at least one frame per state: fit the shortest example
+            n_states[name] = max(1, min(want, min(lengths) + (tp.max_jump - 1) * (min(lengths) - 1)))
         background = tp.background and len(data.background) > 0
         if background:
             sequences[BACKGROUND] = data.background
@@ -353,7 +356,8 @@ class TabletopRecognizer(Recognizer):
         task_seqs = _task_sequences(samples)
         tasks = None
         if task_seqs:
-            tasks = TaskLayer.fit(task_seqs, symbols=list(data.primitives), smoothing=tp.task_smoothing, threshold=tp.task_threshold)
+            tasks = TaskLayer.fit(task_seqs, symbols=list(data.primitives), smoothing=tp.task_smoothing,
+                                  threshold_fraction=tp.task_threshold_fraction, threshold_quantile=tp.task_threshold_quantile)
         start_prior: dict[str, dict[str, dict[str, int]]] = {}
         if tp.start_prior:
             for (typ, kind), counts in sorted(data.start_counts.items()):
@@ -372,7 +376,8 @@ class TabletopRecognizer(Recognizer):
     def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
         """Replace the task layer by one learned from these primitive sequences (task -> list of symbol lists)."""
         self.tasks_ = TaskLayer.fit(sequences, symbols=[n for v in self.object_primitives_.values() for n in v],
-                                    smoothing=self.train_params_.task_smoothing, threshold=self.train_params_.task_threshold)
+                                    smoothing=self.train_params_.task_smoothing, threshold_fraction=self.train_params_.task_threshold_fraction,
+                                    threshold_quantile=self.train_params_.task_threshold_quantile)
 
     # -- persistence ------------------------------------------------------------
 
@@ -456,7 +461,9 @@ class TabletopRecognizer(Recognizer):
         if top_down and self.tasks_ is not None:
             predicted = self.tasks_.predict_next(detected)
             if any(n in predicted for n in names if n != BACKGROUND):
-                prior = prior * np.array([n == BACKGROUND or n in predicted for n in names], dtype=float)
+                mask = np.array([n == BACKGROUND or n in predicted for n in names], dtype=float)
+                # the learned start prior and the prediction may disagree: then the prediction alone decides
+                prior = prior * mask if np.sum(prior * mask) > 0 else mask
         return prior / prior.sum()
 
     def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:

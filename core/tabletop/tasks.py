@@ -43,8 +43,13 @@ class MarkovChain:
     support: np.ndarray
 
     @classmethod
-    def fit(cls, sequences: Sequence[Sequence[int]], n_symbols: int, smoothing: float) -> "MarkovChain":
-        """Counting estimate of (Pi, A, E); A's rows and E normalised jointly (each step continues or ends)."""
+    def fit(cls, sequences: Sequence[Sequence[int]], n_symbols: int, smoothing: float, backoff: Optional["MarkovChain"] = None) -> "MarkovChain":
+        """Counting estimate of (Pi, A, E); A's rows and E normalised jointly (each step continues or ends).
+
+        A symbol this chain never saw has no row of its own: it takes the
+        ``backoff`` chain's row (the random model's), so a transition out of
+        it says nothing for or against this task; without a backoff, uniform.
+        """
         V = n_symbols
         start = np.zeros(V)
         trans = np.zeros((V, V))
@@ -60,6 +65,10 @@ class MarkovChain:
         pi = (1 - lam) * _freq(start) + lam / V
         out = np.concatenate([trans, end[:, None]], axis=1)  # each row: V successors + the end
         out = (1 - lam) * _freq_rows(out) + lam / (V + 1)
+        if backoff is not None:
+            unseen = (trans.sum(axis=1) + end) == 0
+            out[unseen, :V] = backoff.transmat[unseen]
+            out[unseen, V] = backoff.endprob[unseen]
         return cls(pi, out[:, :V], out[:, V], start > 0, trans > 0)
 
     def log_prob(self, seq: Sequence[int]) -> float:
@@ -104,11 +113,16 @@ class TaskLayer:
 
     @classmethod
     def fit(cls, sequences: Mapping[str, Sequence[Sequence[str]]], *, symbols: Optional[Sequence[str]] = None,
-            smoothing: float = 0.05, threshold: float = 0.0) -> "TaskLayer":
+            smoothing: float = 0.05, threshold_fraction: float = 0.5, threshold_quantile: float = 0.1) -> "TaskLayer":
         """Learn one chain per task from its primitive sequences, and the random model from all of them.
 
-        ``threshold``: Th_i, the same for every task by default: 0 accepts a
-        task only when it explains the sequence better than the random model.
+        Thresholds Th_i (the paper gives no rule): ``threshold_fraction``
+        times the ``threshold_quantile`` of the task's own training scores
+        s(i, P), and never below 0 (a task must explain a sequence better
+        than the random model).  A sequence is accepted when it carries at
+        least that share of the evidence a typical training example of the
+        task carries: a random sequence hits a transition the task has seen
+        only by chance and scores near 0.
         """
         if not sequences or all(len(v) == 0 for v in sequences.values()):
             raise ValueError("task layer: no task sequences to learn from")
@@ -120,9 +134,14 @@ class TaskLayer:
         index = {s: i for i, s in enumerate(syms)}
         tasks = sorted(t for t, v in sequences.items() if len(v))
         coded = {t: [[index[s] for s in seq] for seq in sequences[t]] for t in tasks}
-        models = [MarkovChain.fit(coded[t], len(syms), smoothing) for t in tasks]
         rnd = MarkovChain.fit([seq for t in tasks for seq in coded[t]], len(syms), smoothing)
-        return cls(syms, tasks, models, rnd, np.full(len(tasks), float(threshold)), smoothing)
+        models = [MarkovChain.fit(coded[t], len(syms), smoothing, backoff=rnd) for t in tasks]
+        thresholds = np.zeros(len(tasks))
+        for i, t in enumerate(tasks):
+            own = [models[i].log_prob(c) - rnd.log_prob(c) for c in coded[t] if c]
+            if own:
+                thresholds[i] = max(0.0, threshold_fraction * float(np.quantile(own, threshold_quantile)))
+        return cls(syms, tasks, models, rnd, thresholds, smoothing)
 
     def encode(self, seq: Iterable[str]) -> list[int]:
         """Symbols unknown to the task layer are dropped (no model can say anything about them)."""

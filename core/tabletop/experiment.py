@@ -1,0 +1,291 @@
+"""Li et al. III reproduced on the simulated tabletop dataset: Table II, Fig. 6, Fig. 7, Table III.
+
+Protocol (``actrec experiment tabletop [--data D] [--seed 1] [--quick]``):
+
+- primitives (III-A): person-specific models, trained on camera 2 only, on
+  the sequences whose objects stand at the canonical place (the simulator's
+  ``manifest.json`` marks them ``canonical_layout``); tested on all four
+  cameras of that person's other sequences, with and without scaling (and,
+  with scaling, with the top-down path of the task layer switched on);
+- tasks (III-B): the task models are trained on the primitive sequences
+  *detected* from camera 2 (the canonical sequences and the even
+  repetitions) and tested on the sequences detected from the other three
+  cameras of the odd repetitions, so training and test never share a
+  sequence or a view.
+
+Writes ``<out>/tabletop.md`` (tables beside the paper's numbers),
+``<out>/tabletop_error_types.png`` (Fig. 6), ``<out>/tabletop_per_camera.png``
+(Fig. 7) and ``<out>/tabletop.json`` (the full reports).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+from ..evaluation import PAPER_TABLE2, PAPER_TABLE2_OVERALL, PAPER_TABLE3, score_primitives, score_tasks
+from ..formats import Annotations, Event, Result, load_package, read_annotations
+from ..progress import Progress
+from .recognizer import TabletopRecognizer, primitive_symbol
+
+TRAIN_CAMERA = "cam2"
+CONDITIONS = {  # name -> run parameters
+    "scaling": {"scaling": True},
+    "no_scaling": {"scaling": False},
+    "scaling_top_down": {"scaling": True, "top_down": True},
+}
+
+
+def _load_manifest(data: Path) -> dict[str, Any]:
+    f = data / "manifest.json"
+    if not f.is_file():
+        raise ValueError(f"{f}: not found; the experiment needs the simulator's manifest (canonical_layout, person, task, repetition)")
+    man = json.loads(f.read_text(encoding="utf-8"))
+    for key in ("sequences",):
+        if key not in man:
+            raise ValueError(f"{f}: field {key!r} missing")
+    return man
+
+
+def _with_task_event(result: Result, label: Optional[str], score: float, last_frame: int) -> Result:
+    events = [e for e in result.events if e.layer != "task"]
+    events.append(Event(layer="task", label=label, start_frame=0, end_frame=last_frame, score=round(score, 6)))
+    return Result(sequence=result.sequence, scenario=result.scenario, camera=result.camera, events=events)
+
+
+def _symbols(result: Result) -> list[str]:
+    return [primitive_symbol(e.label or "", e.object or "") for e in result.layer("primitive")]
+
+
+def run_experiment(out_dir: Path, seed: int = 1, data: Optional[Path] = None, quick: bool = False) -> dict[str, Any]:
+    """Simulate (or read) the dataset, train, recognise, score and write docs/results/tabletop.md."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    if data is None:
+        from ..sim.tabletop import simulate_dataset
+
+        data = Path(tempfile.mkdtemp(prefix="actrec-tabletop-"))
+        simulate_dataset(data, seed=seed, video=False, small=quick)
+    data = Path(data)
+    man = _load_manifest(data)
+    entries = man["sequences"]
+    packages = {e["id"]: load_package(data / e["id"], check_videos=False) for e in entries}
+    anns: dict[str, Annotations] = {e["id"]: read_annotations(data / "annotations" / f"{e['id']}.json", packages[e["id"]].meta.frame_count) for e in entries}
+    cameras = sorted({c for p in packages.values() for c in p.meta.camera_ids})
+    # quick (small) datasets have too few canonical sequences per person: pool the persons
+    groups: dict[str, list[dict]] = {}
+    for e in entries:
+        groups.setdefault("all" if quick else e["person"], []).append(e)
+
+    results: dict[str, list[Result]] = {c: [] for c in CONDITIONS}
+    canon_results: dict[str, list[Result]] = {c: [] for c in CONDITIONS}
+    models_info: dict[str, Any] = {}
+    n_jobs = sum(len(g) for g in groups.values()) * len(CONDITIONS) * len(cameras)
+    bar = Progress(n_jobs, desc="tabletop experiment")
+    fit_seconds = 0.0
+    recog_seconds = 0.0
+    n_frames = 0
+    try:
+        for group, members in sorted(groups.items()):
+            train = [e for e in members if e.get("canonical_layout")]
+            test = [e for e in members if not e.get("canonical_layout")]
+            if not train or not test:
+                raise ValueError(f"group {group!r}: needs canonical-layout sequences to train on and others to test on")
+            t0 = time.time()
+            model = TabletopRecognizer.fit([(packages[e["id"]], anns[e["id"]]) for e in train], camera=TRAIN_CAMERA, seed=seed)
+            fit_seconds += time.time() - t0
+            models_info[group] = {"train": [e["id"] for e in train], "info": model.info_, "axis_scale": model.axis_scale_}
+            for cond, params in CONDITIONS.items():
+                for e in train:  # the training view of the training sequences: input of the task models
+                    r = model.recognize(packages[e["id"]], TRAIN_CAMERA, seed=seed, **params)
+                    canon_results[cond].append(r)
+                    bar.advance(len(cameras))
+                for e in test:
+                    for cam in cameras:
+                        t0 = time.time()
+                        r = model.recognize(packages[e["id"]], cam, seed=seed, **params)
+                        recog_seconds += time.time() - t0
+                        n_frames += packages[e["id"]].meta.frame_count
+                        results[cond].append(r)
+                        bar.advance()
+            # the task layer per the paper's protocol
+            for cond in CONDITIONS:
+                _task_protocol(model, members, results[cond], canon_results[cond], packages)
+    finally:
+        bar.close()
+
+    reports: dict[str, Any] = {}
+    for cond in CONDITIONS:
+        pairs = [(r, anns[r.sequence]) for r in results[cond]]
+        task_pairs = [(r, anns[r.sequence]) for r in results[cond] if r.camera != TRAIN_CAMERA and _is_task_test(r.sequence, entries)]
+        reports[cond] = {"primitives": score_primitives(pairs), "tasks": score_tasks(task_pairs)}
+    meta = {
+        "seed": seed,
+        "data": str(data),
+        "quick": quick,
+        "dataset_sequences": len(entries),
+        "groups": models_info,
+        "fit_seconds": round(fit_seconds, 2),
+        "recognition_frames_per_second": round(n_frames / recog_seconds, 1) if recog_seconds else None,
+        "wall_seconds": round(time.time() - t_start, 1),
+        "machine": f"{platform.machine()} {os.cpu_count()} cpus, python {platform.python_version()}",
+    }
+    (out_dir / "tabletop.json").write_text(json.dumps({"meta": meta, "reports": reports}, indent=1) + "\n", encoding="utf-8")
+    _plots(out_dir, reports)
+    (out_dir / "tabletop.md").write_text(_markdown(meta, reports), encoding="utf-8")
+    print(f"wrote {out_dir / 'tabletop.md'}: PER {_pct(reports['scaling']['primitives']['overall']['per'])}% with scaling, "
+          f"{_pct(reports['no_scaling']['primitives']['overall']['per'])}% without")
+    return {"meta": meta, "reports": reports}
+
+
+def _is_task_test(seq_id: str, entries: list[dict]) -> bool:
+    e = next(x for x in entries if x["id"] == seq_id)
+    return (not e.get("canonical_layout")) and int(e.get("repetition", 1)) % 2 == 1
+
+
+def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list[Result], canon: list[Result], packages) -> None:
+    """Train the task layer on camera-2 detections (canonical + even repetitions), decide every result with it."""
+    ids = {e["id"]: e for e in members}
+    train_seqs: dict[str, list[list[str]]] = {}
+    for r in canon + results:
+        e = ids.get(r.sequence)
+        if e is None or r.camera != TRAIN_CAMERA:
+            continue
+        if e.get("canonical_layout") or int(e.get("repetition", 1)) % 2 == 0:
+            train_seqs.setdefault(e["task"], []).append(_symbols(r))
+    if train_seqs:
+        model.fit_tasks(train_seqs)
+    for k, r in enumerate(results):
+        if r.sequence not in ids or model.tasks_ is None:
+            continue
+        label, score = model.tasks_.decide(_symbols(r))
+        results[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
+
+
+def _pct(v: Optional[float]) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def _plots(out_dir: Path, reports: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    types = ["substitution", "insertion", "deletion"]
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    x = np.arange(len(types))
+    for k, (cond, label) in enumerate((("scaling", "with scaling"), ("no_scaling", "without scaling"))):
+        rates = [reports[cond]["primitives"]["per_type"][t]["rate"] or 0.0 for t in types]
+        ax.bar(x + (k - 0.5) * 0.38, rates, 0.38, label=label)
+    ax.set_xticks(x, types)
+    ax.set_ylabel("error rate (% of ground-truth primitives)")
+    ax.set_title("Primitive errors by type (cf. Li et al. Fig. 6)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "tabletop_error_types.png", dpi=120)
+    plt.close(fig)
+
+    cams = sorted(reports["scaling"]["primitives"]["per_camera"])
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    x = np.arange(len(cams))
+    for k, (cond, label) in enumerate((("scaling", "with scaling"), ("no_scaling", "without scaling"))):
+        rates = [reports[cond]["primitives"]["per_camera"].get(c, {}).get("per") or 0.0 for c in cams]
+        ax.bar(x + (k - 0.5) * 0.38, rates, 0.38, label=label)
+    ax.set_xticks(x, cams)
+    ax.set_ylabel("PER (%)")
+    ax.set_title("Primitive error rate per camera (cf. Li et al. Fig. 7)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "tabletop_per_camera.png", dpi=120)
+    plt.close(fig)
+
+
+def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
+    s, n, td = reports["scaling"], reports["no_scaling"], reports["scaling_top_down"]
+    cmd = "actrec experiment tabletop --seed {}{}{}".format(meta["seed"], " --quick" if meta["quick"] else "", "")
+    L: list[str] = []
+    L.append("# Li et al. 2007 reproduced: TABLETOP primitive and task recognition")
+    L.append("")
+    L.append(f"Command: `{cmd}` (dataset: the simulator's default tabletop dataset for seed {meta['seed']}, "
+             f"{meta['dataset_sequences']} sequences x 4 cameras, no video; generated by the command itself unless `--data` is given).")
+    L.append(f"Machine: {meta['machine']}; training {meta['fit_seconds']} s in all; recognition {meta['recognition_frames_per_second']} frames/s "
+             f"(one camera, N = 1000 particles, all threads of a frame); wall time {meta['wall_seconds']} s.")
+    L.append("")
+    L.append("Protocol (Li et al. III): person-specific models trained on camera 2 only, on the sequences whose objects stand at the "
+             "canonical (training) place; tested on all four cameras of every other sequence of the same person. "
+             "Parameters as in the paper: N = 1000, M = 50, p0_th = 0.2, beta = 3, theta in [0.8, 1.2], sigma = 0.1. "
+             "Choices the paper leaves open: docs/tabletop.md.")
+    L.append("")
+    L.append("## Table II: primitive error rate (PER, %)")
+    L.append("")
+    L.append("| primitive | truth (ours) | PER ours | PER ours, no scale | PER ours, top-down | truth (paper) | PER paper | PER paper, no scale |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    names = sorted(set(s["primitives"]["per_primitive"]) | set(PAPER_TABLE2))
+    for name in names:
+        a = s["primitives"]["per_primitive"].get(name, {})
+        b = n["primitives"]["per_primitive"].get(name, {})
+        c = td["primitives"]["per_primitive"].get(name, {})
+        paper = PAPER_TABLE2.get(name)
+        L.append(f"| {name} | {a.get('truth', 0)} | {_pct(a.get('per'))} | {_pct(b.get('per'))} | {_pct(c.get('per'))} | "
+                 f"{paper[0] if paper else '-'} | {paper[1] if paper else '-'} | {paper[2] if paper else '-'} |")
+    o, on, ot = s["primitives"]["overall"], n["primitives"]["overall"], td["primitives"]["overall"]
+    L.append(f"| **overall** | {o['truth']} | **{_pct(o['per'])}** | **{_pct(on['per'])}** | {_pct(ot['per'])} | 216 | {PAPER_TABLE2_OVERALL[0]} | {PAPER_TABLE2_OVERALL[1]} |")
+    L.append("")
+    if o["per"] is not None and on["per"]:
+        L.append(f"Scaling changes the overall PER from {_pct(on['per'])}% to {_pct(o['per'])}% "
+                 f"({(on['per'] - o['per']) / on['per'] * 100:.1f}% relative; paper: 27.8% -> 21.0%, 24.5% relative).")
+        L.append("")
+    L.append("## Fig. 6: errors by type (% of ground-truth primitives)")
+    L.append("")
+    L.append("![error types](tabletop_error_types.png)")
+    L.append("")
+    L.append("| error type | with scaling | without scaling | with scaling, top-down |")
+    L.append("|---|---|---|---|")
+    for t in ("substitution", "insertion", "deletion"):
+        L.append(f"| {t} | {s['primitives']['per_type'][t]['count']} ({_pct(s['primitives']['per_type'][t]['rate'])}%) | "
+                 f"{n['primitives']['per_type'][t]['count']} ({_pct(n['primitives']['per_type'][t]['rate'])}%) | "
+                 f"{td['primitives']['per_type'][t]['count']} ({_pct(td['primitives']['per_type'][t]['rate'])}%) |")
+    L.append("")
+    L.append("## Fig. 7: PER per camera (%)")
+    L.append("")
+    L.append("![per camera](tabletop_per_camera.png)")
+    L.append("")
+    L.append("| camera | with scaling | without scaling | with scaling, top-down |")
+    L.append("|---|---|---|---|")
+    for cam in sorted(s["primitives"]["per_camera"]):
+        L.append(f"| {cam} | {_pct(s['primitives']['per_camera'][cam]['per'])} | {_pct(n['primitives']['per_camera'].get(cam, {}).get('per'))} | "
+                 f"{_pct(td['primitives']['per_camera'].get(cam, {}).get('per'))} |")
+    L.append("")
+    L.append("Camera 2 is the training view, but its test sequences have other object layouts than the training ones (as in the paper).")
+    L.append("")
+    L.append("## Table III: task error rate (ER, %)")
+    L.append("")
+    L.append("Task models trained on the primitive sequences detected from camera 2 (canonical sequences and even repetitions); "
+             "tested on the sequences detected from cameras 1, 3 and 4 of the odd repetitions (each sequence x camera is one decision; "
+             "a rejection counts as an error).")
+    L.append("")
+    L.append("| task | num (ours) | ER ours | ER ours, no scale | ER ours, top-down | rejected (ours) | num (paper) | ER paper | ER paper, no scale |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
+    for task in sorted(set(s["tasks"]["per_task"]) | set(PAPER_TABLE3)):
+        a = s["tasks"]["per_task"].get(task, {})
+        b = n["tasks"]["per_task"].get(task, {})
+        c = td["tasks"]["per_task"].get(task, {})
+        paper = PAPER_TABLE3.get(task)
+        L.append(f"| {task} | {a.get('num', 0)} | {_pct(a.get('er'))} | {_pct(b.get('er'))} | {_pct(c.get('er'))} | {a.get('rejected', 0)} | "
+                 f"{paper[0] if paper else '-'} | {paper[1] if paper else '-'} | {paper[2] if paper else '-'} |")
+    L.append("")
+    L.append("## Learned per-group settings")
+    L.append("")
+    for g, info in meta["groups"].items():
+        L.append(f"- {g}: trained on {len(info['train'])} sequences; HMM states {info['info'].get('n_states')}; "
+                 f"vicinity widening (a, b) {info['axis_scale']}; unmatched labels {info['info'].get('unmatched_labels')}")
+    L.append("")
+    return "\n".join(L)

@@ -1,0 +1,116 @@
+"""TabletopRecognizer end to end on the small simulated dataset (Li et al. II-III)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from core.formats import load_package, read_annotations
+from core.recognizer import TabletopTrace, load_model
+from core.tabletop.recognizer import BACKGROUND, TabletopRecognizer
+
+
+@pytest.fixture(scope="module")
+def samples(tabletop_small):
+    root, packages = tabletop_small
+    out = []
+    for p in packages:
+        pkg = load_package(p)
+        out.append((pkg, read_annotations(root / "annotations" / f"{pkg.id}.json", pkg.meta.frame_count)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(samples):
+    return TabletopRecognizer.fit(samples, camera="cam2", seed=0)
+
+
+def test_vocabulary_comes_from_the_labels(model, samples):
+    labels = {(l.label, l.object) for _, ann in samples for l in ann.layer("primitive")}
+    learned = {tuple(n.split("/")) for names in model.object_primitives_.values() for n in names}
+    assert learned <= labels and len(learned) >= len(labels) - 1
+    assert model.tasks_ is not None
+    assert set(model.tasks_.tasks) == {l.label for _, ann in samples for l in ann.layer("task")}
+    assert BACKGROUND in model.hmms_.models_
+
+
+def test_traces_carry_the_inner_state(model, samples):
+    pkg, _ann = samples[0]
+    traces = list(model.run(pkg, "cam1", N=300))
+    assert len(traces) == pkg.meta.frame_count
+    assert all(isinstance(t, TabletopTrace) and t.camera == "cam1" for t in traces)
+    with_particles = [t for t in traces if t.particles]
+    assert with_particles, "no vicinity segment in a whole sequence"
+    snap = next(iter(with_particles[0].particles.values()))
+    assert snap.weight.shape == (300,) and snap.weight.sum() == pytest.approx(1.0)
+    assert snap.theta.shape == (300, 2) and np.all((snap.theta >= 0.8) & (snap.theta <= 1.2))
+    assert any(t.pend for t in traces) and all(0.0 <= v <= 1.0 + 1e-9 for t in traces for v in t.pend.values())
+    assert any(t.ellipses for t in traces) and any(t.features for t in traces)
+    task_events = [e for e in traces[-1].events if e.layer == "task"]
+    assert len(task_events) == 1 and task_events[0].end_frame == pkg.meta.frame_count - 1
+    assert all(e.layer == "primitive" for t in traces[:-1] for e in t.events)
+
+
+def test_recognises_the_training_view(model, samples):
+    """On its own training sequences and view most primitives are found (a sanity check, not the experiment)."""
+    from core.evaluation import score_primitives
+
+    pairs = [(model.recognize(pkg, "cam2"), ann) for pkg, ann in samples]
+    rep = score_primitives(pairs)
+    assert rep["overall"]["correct"] >= 0.6 * rep["overall"]["truth"]
+
+
+def test_seeded_and_scaling_switch(model, samples):
+    pkg, _ = samples[1]
+    a = model.recognize(pkg, "cam3", seed=5)
+    b = model.recognize(pkg, "cam3", seed=5)
+    assert a.events == b.events
+    off = list(model.run(pkg, "cam3", scaling=False, N=200))
+    assert all(np.all(s.theta == 1.0) for t in off for s in t.particles.values())
+
+
+def test_save_load_round_trip(model, samples, tmp_path):
+    path = tmp_path / "m.json"
+    model.save(path)
+    doc = json.loads(path.read_text())
+    assert doc["scenario"] == "tabletop" and doc["model"]["version"] == 1
+    back = load_model(path)
+    pkg, _ = samples[2]
+    assert back.recognize(pkg, "cam4").events == model.recognize(pkg, "cam4").events
+
+
+def test_bad_input_is_rejected_clearly(model, samples, workcell_small):
+    with pytest.raises(ValueError, match="unknown camera 'cam9'"):
+        TabletopRecognizer.fit(samples, camera="cam9")
+    with pytest.raises(ValueError, match="no primitive labels"):
+        TabletopRecognizer.fit([(pkg, ann.model_copy(update={"labels": []})) for pkg, ann in samples], camera="cam2")
+    with pytest.raises(ValueError, match="no labeled"):
+        TabletopRecognizer.fit([], camera="cam2")
+    with pytest.raises(ValueError, match="camera is required"):
+        TabletopRecognizer.fit(samples)
+    with pytest.raises(ValueError, match="unknown camera"):
+        list(model.run(samples[0][0], "cam9"))
+    with pytest.raises(ValueError, match="unknown tabletop parameter"):
+        list(model.run(samples[0][0], "cam2", particles=5))
+    with pytest.raises(ValueError, match="unknown tabletop training parameter"):
+        TabletopRecognizer.fit(samples, camera="cam2", bogus=1)
+    wroot, wpackages = workcell_small
+    with pytest.raises(ValueError, match="workcell"):
+        list(model.run(load_package(wpackages[0]), None))
+    with pytest.raises(ValueError, match="version"):
+        TabletopRecognizer.from_dict({"version": 99})
+
+
+def test_small_experiment_end_to_end(tabletop_small, tmp_path):
+    from core.tabletop.experiment import run_experiment
+
+    root, _ = tabletop_small
+    out = run_experiment(tmp_path, seed=1, data=root, quick=True)
+    md = (tmp_path / "tabletop.md").read_text()
+    assert "Table II" in md and "Table III" in md and "41.6" in md  # ours beside the paper's numbers
+    assert (tmp_path / "tabletop_error_types.png").stat().st_size > 1000
+    assert (tmp_path / "tabletop_per_camera.png").stat().st_size > 1000
+    per = out["reports"]["scaling"]["primitives"]["overall"]
+    assert per["truth"] > 0 and per["per"] is not None

@@ -1,0 +1,142 @@
+"""Particle-filter spotting with view scaling (Li et al. Eq. 5-8)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.hmm import TiedMixtureHMMSet
+from core.tabletop.spotting import FilterParams, LoopParticleFilter, ParticleFilter, SpotterTables, systematic_resample
+
+
+def _segment(kind: str, T: int, rng, scale: float = 1.0, noise: float = 0.02):
+    u = np.linspace(0, 1, T)
+    if kind == "approach":
+        d = 1.0 - 0.8 * u
+        y = np.zeros(T, dtype=np.int64)
+    elif kind == "leave":
+        d = 0.2 + 0.8 * u
+        y = np.full(T, 2, dtype=np.int64)
+    else:  # hover at a fixed distance
+        d = np.full(T, 0.5)
+        y = np.ones(T, dtype=np.int64)
+    d = d * scale + rng.normal(0, noise, T)
+    v = np.r_[0.0, np.diff(d)]
+    return np.stack([d, v], 1), y
+
+
+@pytest.fixture(scope="module")
+def hmms():
+    rng = np.random.default_rng(0)
+    seqs = {k: [_segment(k, int(rng.integers(12, 18)), rng) for _ in range(12)] for k in ("approach", "leave", "hover")}
+    h, _ = TiedMixtureHMMSet.fit(seqs, n_states={"approach": 4, "leave": 4, "hover": 2}, n_codebook=10, n_symbols=3, n_iter=30, seed=0)
+    return h
+
+
+def _run(pf, x, y):
+    pends = []
+    for t in range(len(x)):
+        pends.append(pf.step(x[t], int(y[t])))
+    return np.asarray(pends)
+
+
+def test_recovers_the_true_primitive_on_clean_segments(hmms):
+    names = ["approach", "leave", "hover"]
+    tables = SpotterTables.build(hmms, names)
+    rng = np.random.default_rng(1)
+    for k, kind in enumerate(names[:2]):
+        x, y = _segment(kind, 15, rng)
+        pf = ParticleFilter(tables, FilterParams(), np.random.default_rng(7))
+        pf.reset()
+        pend = _run(pf, x, y)
+        assert pend[:, k].max() > 0.2, kind  # detected (Li et al. threshold)
+        first = int(np.argmax(pend.max(axis=1) > 0.2))
+        assert int(np.argmax(pend[first])) == k
+        assert first >= len(x) // 2  # at the end of the primitive, not at its start
+
+
+def test_recovers_a_known_scaling(hmms):
+    """Observations 1.12 times the model: the particles' theta for d settles near 1.12 (Eq. 7's scaled mean)."""
+    tables = SpotterTables.build(hmms, ["hover"])
+    rng = np.random.default_rng(3)
+    x, y = _segment("hover", 40, rng, scale=1.12, noise=0.005)
+    pf = ParticleFilter(tables, FilterParams(), np.random.default_rng(11))
+    pf.reset()
+    est = []
+    for t in range(len(x)):
+        pf.step(x[t], int(y[t]))
+        est.append(float(np.sum(pf.weight * pf.theta[:, 0])))
+    assert np.mean(est[10:]) == pytest.approx(1.12, abs=0.04)
+    # with scaling off theta stays 1
+    pf = ParticleFilter(tables, FilterParams(scaling=False), np.random.default_rng(11))
+    pf.reset()
+    _run(pf, x, y)
+    assert np.all(pf.theta == 1.0)
+
+
+def test_scaling_helps_on_scaled_observations(hmms):
+    names = ["approach", "leave", "hover"]
+    tables = SpotterTables.build(hmms, names)
+    rng = np.random.default_rng(4)
+    x, y = _segment("hover", 20, rng, scale=1.18, noise=0.01)
+    lls = {}
+    for scaling in (True, False):
+        pf = ParticleFilter(tables, FilterParams(scaling=scaling), np.random.default_rng(5))
+        pf.reset()
+        total = 0.0
+        for t in range(len(x)):
+            pf.select()
+            pf.predict()
+            ll = pf.log_likelihood(x[t], int(y[t]))
+            total += float(np.log(np.mean(np.exp(ll))))
+            pf.update(x[t], int(y[t]))
+        lls[scaling] = total
+    assert lls[True] > lls[False]
+
+
+def test_prior_restricts_the_started_primitives(hmms):
+    tables = SpotterTables.build(hmms, ["approach", "leave", "hover"])
+    pf = ParticleFilter(tables, FilterParams(n_particles=500, n_fresh=20), np.random.default_rng(0))
+    pf.reset(np.array([0.0, 1.0, 0.0]))
+    x, y = _segment("approach", 10, np.random.default_rng(0))
+    _run(pf, x, y)
+    assert np.all(pf.prim == 1)
+    with pytest.raises(ValueError, match="prior"):
+        pf.reset(np.zeros(3))
+
+
+def test_seeded_runs_repeat(hmms):
+    tables = SpotterTables.build(hmms, ["approach", "leave"])
+    x, y = _segment("leave", 12, np.random.default_rng(2))
+    outs = []
+    for _ in range(2):
+        pf = ParticleFilter(tables, FilterParams(), np.random.default_rng(42))
+        pf.reset()
+        outs.append(_run(pf, x, y))
+    assert np.array_equal(outs[0], outs[1])
+
+
+def test_loop_baseline_agrees_with_vectorised_filter(hmms):
+    tables = SpotterTables.build(hmms, ["approach", "leave"])
+    x, y = _segment("leave", 14, np.random.default_rng(6))
+    params = FilterParams(n_particles=300, n_fresh=15)
+    pf = ParticleFilter(tables, params, np.random.default_rng(0))
+    pf.reset()
+    vec = _run(pf, x, y)
+    loop = LoopParticleFilter(tables, params, seed=0)
+    lp = np.asarray([loop.step(list(x[t]), int(y[t])) for t in range(len(x))])
+    assert np.argmax(vec.max(axis=0)) == np.argmax(lp.max(axis=0)) == 1
+
+
+def test_systematic_resampling_proportions():
+    w = np.array([0.1, 0.6, 0.3])
+    idx = systematic_resample(w, 1000, np.random.default_rng(0))
+    counts = np.bincount(idx, minlength=3) / 1000
+    assert np.allclose(counts, w, atol=0.002)
+
+
+def test_filter_parameters_are_checked(hmms):
+    tables = SpotterTables.build(hmms, ["hover"])
+    for bad in (FilterParams(n_particles=0), FilterParams(n_fresh=2000), FilterParams(threshold=0.0), FilterParams(theta_low=1.1)):
+        with pytest.raises(ValueError):
+            ParticleFilter(tables, bad, np.random.default_rng(0))

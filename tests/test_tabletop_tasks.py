@@ -1,0 +1,70 @@
+"""The task layer (Li et al. Eq. 9-10)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.tabletop.tasks import TaskLayer
+
+WATER = ["take/cup", "water/plant", "put/cup"]
+TEA = ["take/cup", "put/cup", "take/tea", "pour/cup", "put/tea"]
+COFFEE = ["take/cup", "put/cup", "take/milk", "pour/cup", "put/milk"]
+
+
+@pytest.fixture(scope="module")
+def layer():
+    seqs = {"water": [WATER] * 6, "tea": [TEA] * 4 + [TEA + ["take/sugar", "pour/cup"]] * 3, "coffee": [COFFEE] * 6 + [COFFEE[:2] + ["take/sugar", "pour/cup"]] * 2}
+    return TaskLayer.fit(seqs)
+
+
+def test_training_sequences_are_recognised(layer):
+    assert layer.decide(WATER)[0] == "water"
+    assert layer.decide(TEA)[0] == "tea"
+    assert layer.decide(COFFEE)[0] == "coffee"
+    assert layer.decide(TEA + ["take/sugar", "pour/cup"])[0] == "tea"
+
+
+def test_one_detection_error_keeps_the_task(layer):
+    assert layer.decide(["take/cup", "put/cup", "take/tea", "put/tea"])[0] == "tea"  # a deletion
+    assert layer.decide(["take/cup", "water/plant", "put/milk", "put/cup"])[0] == "water"  # an insertion
+
+
+def test_random_primitive_sequences_are_rejected(layer):
+    """Most random sequences are rejected (Eq. 10's null); the few accepted ones happen to follow a task's transitions."""
+    rng = np.random.default_rng(0)
+    rejected = 0
+    for _ in range(200):
+        seq = list(rng.choice(layer.symbols, size=int(rng.integers(3, 8))))
+        rejected += layer.decide(seq)[0] is None
+    assert rejected >= 140
+    # the learned thresholds Th_i do part of that work: with Th_i = 0 fewer are rejected
+    zero = TaskLayer(layer.symbols, layer.tasks, layer.models, layer.random_model, np.zeros(len(layer.tasks)), layer.smoothing)
+    rng = np.random.default_rng(0)
+    rejected_zero = sum(zero.decide(list(rng.choice(layer.symbols, size=int(rng.integers(3, 8)))))[0] is None for _ in range(200))
+    assert np.all(layer.thresholds > 0) and rejected_zero < rejected
+
+
+def test_scores_are_the_eq9_log_likelihood_ratio(layer):
+    code = layer.encode(TEA)
+    s = layer.scores(TEA)
+    for i, m in enumerate(layer.models):
+        assert s[i] == pytest.approx(m.log_prob(code) - layer.random_model.log_prob(code))
+
+
+def test_empty_sequence_is_rejected(layer):
+    assert layer.decide([])[0] is None
+
+
+def test_top_down_prediction(layer):
+    assert layer.predict_next([]) == {"take/cup"}
+    assert layer.predict_next(["take/cup"]) == {"water/plant", "put/cup"}
+
+
+def test_round_trip_and_errors(layer):
+    back = TaskLayer.from_dict(layer.to_dict())
+    assert np.allclose(back.scores(TEA), layer.scores(TEA))
+    with pytest.raises(ValueError, match="no task sequences"):
+        TaskLayer.fit({})
+    with pytest.raises(ValueError, match="format"):
+        TaskLayer.from_dict({"format": "x"})
