@@ -170,7 +170,7 @@ def free_port() -> int:
 class RunService:
     """Recognition runs: a run directory per run, a job that records it into Rerun, live events over SSE."""
 
-    def __init__(self, store: DataStore, jobs: JobManager, viewer: Optional[WebViewer] = None, live_grace_s: float = 20.0):
+    def __init__(self, store: DataStore, jobs: JobManager, viewer: Optional[WebViewer] = None, live_grace_s: float = 300.0):
         self.store = store
         self.jobs = jobs
         self.viewer = viewer
@@ -414,6 +414,13 @@ def _coerce_like(default: Any, value: Any, name: str) -> Any:
             return int(f)
         if isinstance(default, float):
             return float(value)
+        if isinstance(default, (list, tuple)):
+            if isinstance(value, str):
+                value = json.loads(value) if value.strip().startswith("[") else [float(v) for v in value.split(",") if v.strip()]
+            if not isinstance(value, (list, tuple)):
+                raise ValueError
+            kind = type(default[0]) if default else float
+            return [kind(v) for v in value]
     except (TypeError, ValueError):
         raise BadUpload(f"parameter {name}: {value!r} is not a {type(default).__name__}") from None
     return value

@@ -65,6 +65,69 @@ def _path_part(s: Optional[str]) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in s) or "_"
 
 
+class JpegFrames:
+    """A camera's frames as JPEG bytes, read in order.
+
+    Motion-JPEG frames are already JPEGs: OpenCV hands out the raw packets
+    (``CAP_PROP_FORMAT = -1``) and they are logged as they are; any other
+    video (or a folder of frames) is decoded and re-encoded.
+    """
+
+    def __init__(self, path: Path, name: str):
+        self.path, self.name = Path(path), name
+        self._raw: Optional[cv2.VideoCapture] = None
+        self._next = 0
+        self._src = None
+        if self.path.is_file():
+            cap = cv2.VideoCapture(str(self.path))
+            if cap.isOpened() and cap.set(cv2.CAP_PROP_FORMAT, -1):
+                ok, pkt = cap.read()
+                data = pkt.tobytes() if ok and pkt is not None else b""
+                if data[:2] == b"\xff\xd8" and cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) is not None:
+                    self._raw, self._next, self._first = cap, 1, data
+                else:
+                    cap.release()
+            else:
+                cap.release()
+        if self._raw is None:
+            self._src = open_video(self.path, name)
+
+    def get(self, frame: int) -> Optional[bytes]:
+        if self._raw is not None:
+            if frame == 0 and self._next == 1 and self._first is not None:
+                data, self._first = self._first, None
+                return data
+            if frame < self._next:  # went back: reopen and skip ahead
+                self._raw.release()
+                self._raw = cv2.VideoCapture(str(self.path))
+                self._raw.set(cv2.CAP_PROP_FORMAT, -1)
+                self._next, self._first = 0, None
+            while self._next < frame:
+                if not self._raw.grab():
+                    return None
+                self._next += 1
+            ok, pkt = self._raw.read()
+            self._next += 1
+            return pkt.tobytes() if ok and pkt is not None else None
+        assert self._src is not None
+        if not 0 <= frame < self._src.frame_count:
+            return None
+        try:
+            img = self._src.read(frame)
+        except (VideoError, IndexError):
+            return None
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        return buf.tobytes() if ok else None
+
+    def close(self) -> None:
+        if self._raw is not None:
+            self._raw.release()
+            self._raw = None
+        if self._src is not None:
+            self._src.close()
+            self._src = None
+
+
 class RunRecorder:
     """Logs one run (package + camera) into a per-run recording stream with a gRPC server and a file sink."""
 
@@ -99,6 +162,8 @@ class RunRecorder:
         self._hand_trail: list[tuple[float, float]] = []
         self._wrist_trail: list[np.ndarray] = []
         self._lane_rows: dict[str, int] = {}
+        self._series_keys: dict[str, list[str]] = {}
+        self._model_colors: dict[tuple, np.ndarray] = {}
         self._lock = threading.Lock()
         self._closed = False
         self._log_static(ground_truth)
@@ -188,31 +253,41 @@ class RunRecorder:
 
     # -- per frame ---------------------------------------------------------------------
 
+    def _log_series(self, path: str, values: dict[str, float]) -> None:
+        """Several named series in one entity (one log call per frame instead of one per series)."""
+        keys = self._series_keys.setdefault(path, [])
+        grew = False
+        for k in values:
+            if k not in keys:
+                keys.append(k)
+                grew = True
+        if grew:
+            self.stream.log(path, rr.SeriesLines(names=keys, colors=[color_for(k) for k in keys]), static=True)
+        vals = np.array([values.get(k, np.nan) for k in keys], dtype=np.float64)
+        vals[~np.isfinite(vals)] = np.nan
+        self.stream.log(path, rr.Scalars(vals))
+
     def _set_frame(self, frame: int) -> None:
         self.stream.set_time("frame", sequence=int(frame))
         self.stream.set_time("time", duration=float(frame) / self.meta.fps)
 
     def log_images_at(self, frame: int) -> None:
-        """Every camera's video frame as a JPEG-encoded image."""
+        """Every camera's video frame as a JPEG-encoded image (MJPG frames pass through without re-encoding)."""
         for cam in self.meta.cameras:
             if cam.video is None:
                 continue
             src = self._videos.get(cam.id)
             if src is None:
                 try:
-                    src = self._videos[cam.id] = open_video(self.package.root / cam.video, f"{self.meta.id}/{cam.id}")
+                    src = self._videos[cam.id] = JpegFrames(self.package.root / cam.video, f"{self.meta.id}/{cam.id}")
                 except VideoError:
                     self._videos[cam.id] = False
                     continue
-            if src is False or frame >= src.frame_count:
+            if src is False:
                 continue
-            try:
-                img = src.read(frame)
-            except (VideoError, IndexError):
-                continue
-            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-            if ok:
-                self.stream.log(f"cameras/{_path_part(cam.id)}/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
+            data = src.get(frame)
+            if data is not None:
+                self.stream.log(f"cameras/{_path_part(cam.id)}/image", rr.EncodedImage(contents=data, media_type="image/jpeg"))
 
     def log_trace(self, trace: FrameTrace) -> None:
         """Everything a trace carries at its frame, then the events that became final there."""
@@ -251,10 +326,12 @@ class RunRecorder:
         else:
             s.log(f"{base}/vicinity", rr.Clear(recursive=False))
             s.log(f"{base}/objects", rr.Clear(recursive=False))
+        per_object: dict[str, dict[str, float]] = {}
         for key, p in tr.pend.items():
-            if np.isfinite(p):
-                obj, _, label = key.partition("/")
-                s.log(f"likelihood/pend/{_path_part(obj)}/{_path_part(label or obj)}", rr.Scalars([float(p)]))
+            obj, _, label = key.partition("/")
+            per_object.setdefault(obj, {})[label or obj] = float(p)
+        for obj, values in per_object.items():
+            self._log_series(f"likelihood/pend/{_path_part(obj)}", values)
         for thread, snap in tr.particles.items():
             mass = _mass_per_model(snap.model, snap.weight, len(snap.model_names))
             s.log(f"particles/{_path_part(thread)}", rr.BarChart(mass, abscissa=np.arange(len(mass), dtype=np.float64)))
@@ -278,15 +355,12 @@ class RunRecorder:
             w = w[np.all(np.isfinite(w), axis=1)]
             if len(w) >= 2:
                 s.log("world/window", rr.LineStrips3D([w], radii=0.01, colors=[[255, 200, 0]], labels=["Z_t window"]))
-        for name, v in tr.state_likelihood.items():
-            if np.isfinite(v):
-                s.log(f"likelihood/state/{_path_part(name)}", rr.Scalars([float(v)]))
-        for name, v in tr.action_likelihood.items():
-            if np.isfinite(v):
-                s.log(f"likelihood/action/{_path_part(name)}", rr.Scalars([float(v)]))
-        for name, v in tr.d_output.items():
-            if np.isfinite(v):
-                s.log(f"discriminant/{_path_part(name)}", rr.Scalars([float(v)]))
+        if tr.state_likelihood:
+            self._log_series("likelihood/state", tr.state_likelihood)
+        if tr.action_likelihood:
+            self._log_series("likelihood/action", tr.action_likelihood)
+        if tr.d_output:
+            self._log_series("discriminant", tr.d_output)
         s.log("mode", rr.Scalars([1.0 if tr.mode == "safety" else 0.0]))
         snap = tr.particles
         if snap is not None and len(snap.weight):
@@ -296,8 +370,15 @@ class RunRecorder:
                 w = np.asarray(snap.weight, dtype=float)
                 pts = np.stack([100.0 * np.asarray(snap.phase, dtype=float), -20.0 * np.asarray(snap.model, dtype=float)], axis=1)
                 radii = 0.5 + 6.0 * np.sqrt(w / max(float(w.max()), 1e-12))
-                colors = [color_for(snap.model_names[int(m)]) if 0 <= int(m) < len(snap.model_names) else [200, 200, 200] for m in snap.model]
+                colors = self._colors_of(snap.model_names)[np.clip(np.asarray(snap.model, dtype=np.int64), 0, len(snap.model_names))]
                 s.log("particles/phase", rr.Points2D(pts, radii=radii, colors=colors))
+
+    def _colors_of(self, names: list[str]) -> np.ndarray:
+        """(len(names) + 1, 3) colour table: one per model name, grey for an out-of-range index."""
+        key = tuple(names)
+        if key not in self._model_colors:
+            self._model_colors[key] = np.array([color_for(n) for n in names] + [[200, 200, 200]], dtype=np.uint8)
+        return self._model_colors[key]
 
     def log_event(self, ev: Event) -> None:
         """A final event: a recognised lane segment and a line in the event log."""

@@ -78,7 +78,7 @@ def _token_of(request: Request) -> Optional[str]:
     return request.cookies.get(TOKEN_COOKIE)
 
 
-def create_app(data_dir: str | os.PathLike | None = None, token: Optional[str] = None, *, viewer_port: Optional[int] = None, max_upload_bytes: int = 2 * 1024**3, job_workers: int = 1, live_grace_s: float = 20.0) -> FastAPI:
+def create_app(data_dir: str | os.PathLike | None = None, token: Optional[str] = None, *, viewer_port: Optional[int] = None, max_upload_bytes: int = 2 * 1024**3, job_workers: int = 1, live_grace_s: float = 300.0) -> FastAPI:
     """Build the app over ``data_dir`` (default ``$XDG_DATA_HOME/actrec``).
 
     ``viewer_port``: where the Rerun web viewer is served (started on first

@@ -366,7 +366,8 @@ function renderParams() {
   const params = (m && m.default_params) || {};
   $('run-params').replaceChildren(...Object.entries(params).map(([k, v]) => typeof v === 'boolean'
     ? el('label', { class: 'field' }, k, el('input', { type: 'checkbox', name: k, checked: v, dataset: { kind: 'bool' } }))
-    : el('label', { class: 'field' }, k, el('input', { type: typeof v === 'number' ? 'number' : 'text', step: 'any', name: k, value: v, dataset: { kind: typeof v } }))));
+    : el('label', { class: 'field' }, k, el('input', { type: typeof v === 'number' ? 'number' : 'text', step: 'any', name: k, size: Array.isArray(v) ? 16 : undefined,
+      value: Array.isArray(v) || (v && typeof v === 'object') ? JSON.stringify(v) : v, dataset: { kind: Array.isArray(v) || (v && typeof v === 'object') ? 'json' : typeof v } }))));
 }
 $('run-model').addEventListener('change', renderParams);
 
@@ -379,8 +380,7 @@ async function loadRuns() {
     el('td', {},
       r.status === 'done' ? el('button', { onclick: () => showRun(r) }, 'lanes + viewer') : null, ' ',
       r.status === 'done' ? el('a', { class: 'button', href: r.rrd_url }, '.rrd') : null, ' ',
-      r.status === 'done' ? el('a', { class: 'button', href: `/api/runs/${r.id}/result` }, 'result'))
-  )));
+      r.status === 'done' ? el('a', { class: 'button', href: `/api/runs/${r.id}/result` }, 'result') : null))));
 }
 
 async function showRun(r) {
@@ -404,7 +404,10 @@ $('run-form').addEventListener('submit', async (e) => {
   e.preventDefault();
   const params = {};
   for (const inp of $('run-params').querySelectorAll('input')) {
-    params[inp.name] = inp.dataset.kind === 'bool' ? inp.checked : inp.dataset.kind === 'number' ? Number(inp.value) : inp.value;
+    const kind = inp.dataset.kind;
+    try {
+      params[inp.name] = kind === 'bool' ? inp.checked : kind === 'number' ? Number(inp.value) : kind === 'json' ? JSON.parse(inp.value) : inp.value;
+    } catch { showMessage($('run-msg'), `Parameter ${inp.name}: ${inp.value} is not valid JSON`); return; }
   }
   const body = { sequence: seqId, model: $('run-model').value, params };
   if (S.seq.scenario === 'tabletop') body.camera = $('run-camera').value;
@@ -456,7 +459,7 @@ async function init() {
   S.layer = LAYERS_OF[S.seq.scenario][0];
   document.title = `actrec — ${seqId}`;
   $('seq-title').textContent = seqId;
-  $('seq-info').textContent = `${S.seq.scenario} · ${S.n} frames at ${S.fps} fps · ${S.cams.length} cameras`;
+  $('seq-info').textContent = `${S.seq.scenario} · ${S.n} frames at ${+S.fps.toFixed(3)} fps · ${S.cams.length} cameras`;
   $('frame-total').textContent = S.n - 1;
   $('frame-input').max = S.n - 1;
   $('export-csv').href = `/api/sequences/${encodeURIComponent(seqId)}/annotations.csv`;
