@@ -94,6 +94,20 @@ class PolynomialClassifier:
         X = np.atleast_2d(np.asarray(X, dtype=float))
         return quadratic_expansion((X - self.mean_) / self.scale_) @ self.coef_
 
+    def predict_one(self, x: np.ndarray) -> np.ndarray:
+        """Normalised discriminant vector of one feature vector (D,) -> (K,) (the per-frame path)."""
+        z = (x - self.mean_) / self.scale_
+        iu, ju = self._triu
+        p = np.concatenate([[1.0], z, z[iu] * z[ju]])
+        return normalise_discriminant(p @ self.coef_)
+
+    @property
+    def _triu(self) -> tuple[np.ndarray, np.ndarray]:
+        if getattr(self, "_triu_cache", None) is None or self._triu_cache[0] != self.mean_.shape[0]:
+            D = self.mean_.shape[0]
+            self._triu_cache = (D, np.triu_indices(D))
+        return self._triu_cache[1]
+
     def predict_normalised(self, X: np.ndarray) -> np.ndarray:
         """Normalised discriminant vectors (components in [0, 1], unit L1 length), (n, K)."""
         return normalise_discriminant(self.decision_function(X))
@@ -128,25 +142,32 @@ class MahalanobisKnownClassifier:
     """Is the recognised working action a known one? (Hahn et al. Sec. 3.1)
 
     Winner-takes-all on the normalised working-action vector picks site k;
-    the window's minimum distance ``r`` to site k is compared with the
+    the measured distance ``r`` of the wrist to site k is compared with the
     training statistics of that distance (mean ``mean_[k]``, standard
-    deviation ``std_[k]``, over the training windows of known motion whose
-    winner was k).  The one-sided Mahalanobis distance
-    ``m = max(0, (r - mean_k) / std_k - margin)`` becomes
-    ``d_known = exp(-m^2 / 2)``: being closer to the site than usual is never
-    evidence of unknown motion.
+    deviation ``std_[k]`` over the training windows of known motion --
+    working actions and transfers -- whose winner was k).  The one-sided
+    Mahalanobis distance ``m = (r - mean_k) / std_k`` is reduced by
+    ``margin_`` (learned: the ``quantile`` of m over the training windows of
+    known motion, so that much of known motion never counts as unknown) and
+    becomes ``d_known = exp(-max(0, m - margin_)^2 / 2)``.  Being closer to
+    the site than usual is never evidence of unknown motion.
     """
 
-    def __init__(self, margin: float = 0.0, min_std: float = 0.01):
-        self.margin = float(margin)
+    def __init__(self, quantile: float = 0.99, min_std: float = 0.01):
+        if not 0 <= quantile <= 1:
+            raise ValueError(f"known-motion quantile must be in [0, 1], got {quantile}")
+        self.quantile = float(quantile)
         self.min_std = float(min_std)
         self.mean_ = np.zeros(0)
         self.std_ = np.ones(0)
+        self.margin_ = 0.0
 
     def fit(self, d_work: np.ndarray, site_dist: np.ndarray) -> "MahalanobisKnownClassifier":
-        """``d_work`` (n, S) working-action outputs, ``site_dist`` (n, S) window distances, known motion only."""
+        """``d_work`` (n, S) working-action outputs, ``site_dist`` (n, S) measured distances, known motion only."""
         d_work = np.atleast_2d(d_work)
         site_dist = np.atleast_2d(site_dist)
+        if d_work.shape != site_dist.shape or d_work.shape[0] < 2:
+            raise ValueError(f"Mahalanobis classifier needs >= 2 samples of matching shape, got {d_work.shape} and {site_dist.shape}")
         S = site_dist.shape[1]
         winner = np.argmax(d_work, axis=1)
         r = site_dist[np.arange(len(winner)), winner]
@@ -159,6 +180,7 @@ class MahalanobisKnownClassifier:
                 self.mean_[k], self.std_[k] = float(rk.mean()), float(max(rk.std(), self.min_std))
             else:  # a site that never wins in training: fall back to the pooled statistics
                 self.mean_[k], self.std_[k] = overall_mean, overall_std
+        self.margin_ = max(0.0, float(np.quantile((r - self.mean_[winner]) / self.std_[winner], self.quantile)))
         return self
 
     def mahalanobis(self, d_work: np.ndarray, site_dist: np.ndarray) -> np.ndarray:
@@ -170,18 +192,19 @@ class MahalanobisKnownClassifier:
 
     def d_known(self, d_work: np.ndarray, site_dist: np.ndarray) -> np.ndarray:
         """(n,) values in [0, 1]: the first component of the normalised vector d~_known (Eq. 2)."""
-        m = np.maximum(0.0, self.mahalanobis(d_work, site_dist) - self.margin)
+        m = np.maximum(0.0, self.mahalanobis(d_work, site_dist) - self.margin_)
         return np.exp(-0.5 * m * m)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"margin": self.margin, "min_std": self.min_std, "mean": self.mean_.tolist(), "std": self.std_.tolist()}
+        return {"quantile": self.quantile, "min_std": self.min_std, "mean": self.mean_.tolist(), "std": self.std_.tolist(), "margin": self.margin_}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "MahalanobisKnownClassifier":
-        c = cls(float(d["margin"]), float(d["min_std"]))
+        c = cls(float(d["quantile"]), float(d["min_std"]))
         c.mean_ = np.asarray(d["mean"], dtype=float)
         c.std_ = np.asarray(d["std"], dtype=float)
-        if c.mean_.shape != c.std_.shape or np.any(c.std_ <= 0):
+        c.margin_ = float(d["margin"])
+        if c.mean_.shape != c.std_.shape or c.mean_.ndim != 1 or np.any(c.std_ <= 0):
             raise ValueError("Mahalanobis classifier: mean and std must have one positive entry per site")
         return c
 

@@ -103,3 +103,83 @@ def ldt_batch(A: np.ndarray, B: np.ndarray, eps: float) -> np.ndarray:
         A = np.broadcast_to(A, (B.shape[0],) + A.shape)
     d2 = np.sum((A[:, :, None, :] - B[:, None, :, :]) ** 2, axis=3)
     return ldt_from_match_bits(pack_match_bits(d2 < eps * eps), A.shape[1])
+
+
+# ---------------------------------------------------------------------------
+# Table-driven form of the same algorithm for short trajectories (m <= 8).
+#
+# Myers' column state is the vertical delta vector (Pv, Mv) of one DP column,
+# i.e. one of 3^m vectors over {-1, 0, +1}; its successor and the change of
+# D(m, j) depend only on that state and the column's match mask.  For m <= 8
+# the whole transition function fits a 3^m x 2^m table, so one column costs
+# two table look-ups instead of ~16 word operations.
+# ---------------------------------------------------------------------------
+
+_TABLES: dict[int, tuple[np.ndarray, int]] = {}
+MAX_TABLE_LENGTH = 8
+
+
+def _base3_of_bits(m: int) -> np.ndarray:
+    """For every m-bit mask x: sum over set bits i of 3^i (the state code contribution of a bit vector)."""
+    x = np.arange(1 << m)
+    return sum(((x >> i) & 1) * 3**i for i in range(m)).astype(np.int64)
+
+
+def myers_tables(m: int) -> tuple[np.ndarray, int]:
+    """Myers' column transition for pattern length m <= 8 as one packed int32 table.
+
+    Entry ``[state * 2^m + eq]`` holds ``(next_state * 2^m) << 2 | (score_delta + 1)``,
+    so one look-up gives both the next row offset and the change of D(m, j);
+    returns (table, initial_state * 2^m).  Built once per m by running the bit-parallel
+    step of :func:`ldt_from_match_bits` on every (state, eq) pair.
+    """
+    if m in _TABLES:
+        return _TABLES[m]
+    if not 1 <= m <= MAX_TABLE_LENGTH:
+        raise ValueError(f"table-driven LDT covers pattern lengths 1..{MAX_TABLE_LENGTH}, got {m}")
+    # state code = sum_i digit_i 3^i with digit 1 where Pv has bit i, 2 where Mv has it
+    n_states = 3**m
+    codes = np.arange(n_states)
+    Pv0 = np.zeros(n_states, dtype=np.uint16)
+    Mv0 = np.zeros(n_states, dtype=np.uint16)
+    c = codes.copy()
+    for i in range(m):
+        digit = c % 3
+        c //= 3
+        Pv0 |= (digit == 1).astype(np.uint16) << np.uint16(i)
+        Mv0 |= (digit == 2).astype(np.uint16) << np.uint16(i)
+    Pv = np.repeat(Pv0, 1 << m)
+    Mv = np.repeat(Mv0, 1 << m)
+    Eq = np.tile(np.arange(1 << m, dtype=np.uint16), n_states)
+    mask = np.uint16((1 << m) - 1)
+    high = np.uint16(1 << (m - 1))
+    one = np.uint16(1)
+    Xv = Eq | Mv
+    Xh = ((((Eq & Pv) + Pv) & mask) ^ Pv) | Eq
+    Ph = Mv | (~(Xh | Pv) & mask)
+    Mh = Pv & Xh
+    delta = ((Ph & high) != 0).astype(np.int8) - ((Mh & high) != 0).astype(np.int8)
+    Ph = ((Ph << one) | one) & mask
+    Mh = (Mh << one) & mask
+    nPv = Mh | (~(Xv | Ph) & mask)
+    nMv = Ph & Xv
+    base3 = _base3_of_bits(m)
+    nxt = base3[nPv] + 2 * base3[nMv]
+    init = int(base3[(1 << m) - 1])  # Pv all ones, Mv zero: D(i, 0) = i
+    packed = ((nxt.astype(np.int64) << m) << 2) | (delta.astype(np.int64) + 1)
+    _TABLES[m] = (packed.astype(np.int32), init << m)
+    return _TABLES[m]
+
+
+def ldt_from_match_bits_table(eq: np.ndarray, m: int) -> np.ndarray:
+    """Same result as :func:`ldt_from_match_bits` for m <= 8, two table look-ups per text point."""
+    table, init = myers_tables(m)
+    eq = np.ascontiguousarray(np.asarray(eq, dtype=np.int32).T)  # (n, K): one contiguous row per text point
+    n, K = eq.shape
+    row = np.full(K, init, dtype=np.int32)
+    score = np.full(K, m - n, dtype=np.int32)  # each step adds delta + 1, corrected here
+    for j in range(n):
+        entry = table.take(row + eq[j])
+        score += entry & 3
+        row = entry >> 2
+    return score.astype(np.int64)

@@ -70,37 +70,83 @@ def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
     return R.reshape(-1, 3, 3)
 
 
-def horn_rotation_batch(A: np.ndarray, B: np.ndarray, squarings: int = 6) -> np.ndarray:
+def _linear_maps() -> tuple[np.ndarray, np.ndarray]:
+    """Horn's N as a linear map of M (9 -> 16) and R as a quadratic form of q (16 -> 9).
+
+    N is linear in the entries of M, and the rotation matrix of a
+    quaternion q is homogeneous quadratic in q (``R = (w^2 - v.v) I + 2 v v^T
+    + 2 w [v]x`` divided by |q|^2), so both become one matrix product.
+    """
+    L = np.zeros((9, 16))
+    for k in range(9):
+        E = np.zeros((1, 3, 3))
+        E.flat[k] = 1.0
+        L[k] = horn_matrix(E).reshape(16)
+
+    def rot_h(q: np.ndarray) -> np.ndarray:
+        w, x, y, z = q
+        return np.array(
+            [
+                [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+            ]
+        ).reshape(9)
+
+    C = np.zeros((4, 4, 9))
+    eye = np.eye(4)
+    for i in range(4):
+        for j in range(4):
+            C[i, j] = (rot_h(eye[i] + eye[j]) - rot_h(eye[i] - eye[j])) / 4.0  # polarisation
+    return L, C.reshape(16, 9)
+
+
+HORN_N_OF_M, ROTATION_OF_QQ = _linear_maps()
+
+
+def horn_rotations_from_correlation(M: np.ndarray, bound: np.ndarray, squarings: int = 4) -> np.ndarray:
+    """Horn's rotations (K, 3, 3) from correlation matrices M = sum a_i b_i^T (K, 3, 3).
+
+    ``bound`` (K,) must bound the eigenvalues of N in absolute value (e.g.
+    ``sqrt(sum|a|^2 sum|b|^2)``).  The top eigenvector of N is found by
+    repeated squaring of the shifted, positive semi-definite ``(N + bound I) / (4 bound)``
+    (trace 1): after ``squarings`` steps the matrix is ~ q q^T up to the
+    ratio of the two largest eigenvalues to the power 2^squarings, and its
+    largest-diagonal column is q.  Where the top eigenvalues (nearly)
+    coincide the rotation is ill-determined anyway and any vector of that
+    eigenspace is about as good.  (Batched eigh costs ~1.5 us per 4x4
+    matrix; this a fraction of it.)
+    """
+    K = M.shape[0]
+    b = bound + 1e-12
+    P = M.reshape(K, 9) @ HORN_N_OF_M
+    P[:, ::5] += b[:, None]  # the diagonal of the flattened 4x4
+    P *= (0.25 / b)[:, None]
+    P = P.reshape(K, 4, 4)
+    for _ in range(squarings):
+        P = np.matmul(P, P)
+    col = np.argmax(P.reshape(K, 16)[:, ::5], axis=1)
+    q = P[np.arange(K), :, col]
+    qq = (q[:, :, None] * q[:, None, :]).reshape(K, 16)
+    R = (qq @ ROTATION_OF_QQ) / np.sum(q * q, axis=1)[:, None]
+    return R.reshape(K, 3, 3)
+
+
+def horn_rotation_batch(A: np.ndarray, B: np.ndarray, squarings: int = 4) -> np.ndarray:
     """Horn's quaternion rotation for K centred pairs: R (K, 3, 3) maximising sum_i b_i . (R a_i).
 
     ``A`` is (W, 3) (one window against all) or (K, W, 3); ``B`` is (K, W, 3).
-    The top eigenvector of N is found by repeated squaring of the shifted,
-    positive semi-definite ``N + c I`` (c bounds |eigenvalues|): after
-    ``squarings`` steps the matrix is ~ q q^T up to the ratio of the two
-    largest eigenvalues to the power 2^squarings, and its largest-diagonal
-    column is q.  Where the top eigenvalues (nearly) coincide the rotation is
-    ill-determined anyway and any vector of that eigenspace is as good.
-    Batched eigh costs ~1.5 us per 4x4 matrix; this costs a fraction.
+    See :func:`horn_rotations_from_correlation`.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     if A.ndim == 2:
         M = np.matmul(A.T[None], B)
-        na = np.sum(A * A)
-        c = np.sqrt(na * np.sum(B * B, axis=(1, 2)))
+        bound = np.sqrt(np.sum(A * A) * np.sum(B * B, axis=(1, 2)))
     else:
         M = np.matmul(np.swapaxes(A, 1, 2), B)
-        c = np.sqrt(np.sum(A * A, axis=(1, 2)) * np.sum(B * B, axis=(1, 2)))
-    N = horn_matrix(M)
-    P = N + (c + 1e-12)[:, None, None] * np.eye(4)
-    # one normalisation suffices: after it the top eigenvalue is >= 1/4, and (1/4)^(2^6) is far from underflow
-    P /= np.trace(P, axis1=1, axis2=2)[:, None, None]
-    for _ in range(squarings):
-        P = np.matmul(P, P)
-    diag = np.diagonal(P, axis1=1, axis2=2)
-    col = np.argmax(diag, axis=1)
-    q = P[np.arange(P.shape[0]), :, col]
-    return quaternions_to_matrices(q)
+        bound = np.sqrt(np.sum(A * A, axis=(1, 2)) * np.sum(B * B, axis=(1, 2)))
+    return horn_rotations_from_correlation(M, bound, squarings)
 
 
 def align_to_references(window_hat: np.ndarray, refs_hat: np.ndarray) -> np.ndarray:

@@ -31,8 +31,8 @@ import numpy as np
 from core.formats import Annotations, Event, FormatError, SequencePackage
 from core.recognizer import ParticleSnapshot, Recognizer, WorkcellTrace
 
-from .classifiers import MahalanobisKnownClassifier, PolynomialClassifier, fuse_discriminants
-from .features import all_windows, site_distances_batch, transfer_features_batch
+from .classifiers import MahalanobisKnownClassifier, PolynomialClassifier, fuse_discriminants, normalise_discriminant
+from .features import MIN_STEP_FOR_DIRECTION, all_windows, site_distances_batch, transfer_features_batch
 from .particle_filter import ParticleParams, PhaseParticleFilter
 from .reference import DEFAULT_TIME_SCALES, ReferenceBank, ReferenceTrajectory
 from .safety import SAFETY, SafetyMonitor, SafetyParams
@@ -53,8 +53,10 @@ class WorkcellParams:
     smallest RMS radius (m) a window is scaled by; ``match_power``: the LDT
     similarity enters the weight to this power; ``phase_bins``: phase grid
     of the reference bank; ``time_scales``: temporal scalings of the
-    references (-20 % .. +20 %); ``known_margin``: Mahalanobis margin in
-    standard deviations before motion counts as unknown; ``weight_floor``:
+    references (-20 % .. +20 %); ``known_quantile``: share of the training's
+    known motion the Mahalanobis classifier must accept (sets its margin);
+    ``known_distance``: the distance it tests, ``current`` (the wrist now) or
+    ``window_min`` (the window minimum, like the working-action features); ``weight_floor``:
     added to every observation probability so no state dies out entirely;
     ``confirm_frames``/``min_segment_frames``: segment extraction;
     ``seed``: the particle filter's random generator.
@@ -66,7 +68,8 @@ class WorkcellParams:
     match_power: float = 1.0
     phase_bins: int = 32
     time_scales: tuple[float, ...] = DEFAULT_TIME_SCALES
-    known_margin: float = 1.0
+    known_quantile: float = 0.99
+    known_distance: str = "current"
     weight_floor: float = 1e-4
     ridge: float = 1e-6
     confirm_frames: int = 2
@@ -86,12 +89,15 @@ class WorkcellParams:
     match_floor: float = 0.0
     enter_frames: int = 2
     exit_frames: int = 3
+    backdate: int = 0
 
     def __post_init__(self) -> None:
         if not 3 <= int(self.W) <= 63:
             raise ValueError(f"window size W must be in 3..63 frames, got {self.W}")
         if not self.eps > 0:
             raise ValueError(f"LDT threshold eps must be positive, got {self.eps}")
+        if self.known_distance not in ("current", "window_min"):
+            raise ValueError(f"known_distance must be 'current' or 'window_min', got {self.known_distance!r}")
         if not self.time_scales or any(not s > 0 for s in self.time_scales):
             raise ValueError(f"time_scales must be positive factors, got {self.time_scales}")
         # the sub-parameter objects validate the rest
@@ -118,6 +124,8 @@ class WorkcellParams:
             cur = getattr(self, k)
             if k == "time_scales":
                 conv[k] = tuple(float(x) for x in (v.split(",") if isinstance(v, str) else v))
+            elif isinstance(cur, str):
+                conv[k] = str(v)
             elif isinstance(cur, int) and not isinstance(cur, bool):
                 if float(v) != int(float(v)):
                     raise ValueError(f"workcell parameter {k} must be an integer, got {v!r}")
@@ -206,7 +214,7 @@ class WorkcellRecognizer(Recognizer):
         self.sites_ = site_order
 
         # level 1: windows and their labels (label of the window's last frame)
-        Xt, yt, Xw, yw, Dk = [], [], [], [], []
+        Xt, yt, Xw, yw, Dk, Rk = [], [], [], [], [], []
         for pkg, ann, labels, track in per_seq:
             sites = _site_array(pkg, self.sites_)
             wins = all_windows(track, W)
@@ -222,12 +230,13 @@ class WorkcellRecognizer(Recognizer):
             Xw.append(sd[work])
             yw += list(lab[work])
             Dk.append(sd[known])
-        Xt_a, Xw_a, Dk_a = np.concatenate(Xt), np.concatenate(Xw), np.concatenate(Dk)
+            Rk.append(self._measured_distances(wins[ok], sites, sd, cfg)[known])
+        Xt_a, Xw_a, Dk_a, Rk_a = np.concatenate(Xt), np.concatenate(Xw), np.concatenate(Dk), np.concatenate(Rk)
         if TRANSFER not in yt:
             raise ValueError("training labels hold no 'transfer' segments; the transfer classifier needs them")
         self.transfer_clf_ = PolynomialClassifier(cfg.ridge).fit(Xt_a, yt, [TRANSFER, NOT_TRANSFER])
         self.work_clf_ = PolynomialClassifier(cfg.ridge).fit(Xw_a, yw, self.sites_)
-        self.known_clf_ = MahalanobisKnownClassifier(cfg.known_margin).fit(self.work_clf_.predict_normalised(Dk_a), Dk_a)
+        self.known_clf_ = MahalanobisKnownClassifier(cfg.known_quantile).fit(self.work_clf_.predict_normalised(Dk_a), Rk_a)
 
         # level 2: the cyclic task, its states, durations and references
         label_seqs = [[l.label for l in ann.layer("action")] for _, ann, _, _ in per_seq]
@@ -359,8 +368,39 @@ class WorkcellRecognizer(Recognizer):
         sd = site_distances_batch(windows, sites)
         d_trans = self.transfer_clf_.predict_normalised(tf)[:, 0]
         d_work = self.work_clf_.predict_normalised(sd)
-        d_known = self.known_clf_.d_known(d_work, sd)
+        d_known = self.known_clf_.d_known(d_work, self._measured_distances(windows, sites, sd, self.params))
         return fuse_discriminants(d_trans, d_known, d_work)
+
+    @staticmethod
+    def _measured_distances(windows: np.ndarray, sites: np.ndarray, window_min: np.ndarray, cfg: WorkcellParams) -> np.ndarray:
+        """The distances the Mahalanobis classifier tests, (n, S): of the current wrist, or the window minima."""
+        if cfg.known_distance == "window_min":
+            return window_min
+        return np.linalg.norm(windows[:, -1, None, :] - sites[None, :, :], axis=2)
+
+    def discriminants_one(self, window: np.ndarray, sites: np.ndarray) -> np.ndarray:
+        """:meth:`discriminants` of a single window (W, 3), written for the per-frame path (same numbers)."""
+        steps = window[1:] - window[:-1]
+        lengths = np.sqrt(np.einsum("ij,ij->i", steps, steps))
+        a, b, la, lb = steps[:-1], steps[1:], lengths[:-1], lengths[1:]
+        cos = np.einsum("ij,ij->i", a, b) / np.maximum(la * lb, 1e-300)
+        ok = (la > MIN_STEP_FOR_DIRECTION) & (lb > MIN_STEP_FOR_DIRECTION)
+        angle = float(np.max(np.where(ok, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0))) if len(cos) else 0.0
+        tf = np.array([lengths.sum(), angle])
+        diff = window[:, None, :] - sites[None, :, :]
+        sd = np.sqrt(np.einsum("wsk,wsk->ws", diff, diff)).min(axis=0)
+        d_trans = self.transfer_clf_.predict_one(tf)[0]
+        d_work = self.work_clf_.predict_one(sd)
+        k = int(np.argmax(d_work))
+        known = self.known_clf_
+        r = float(np.sqrt(np.sum((window[-1] - sites[k]) ** 2))) if self.params.known_distance == "current" else sd[k]
+        m = max(0.0, (r - known.mean_[k]) / known.std_[k] - known.margin_)
+        d_known = math.exp(-0.5 * m * m)
+        out = np.empty(2 + len(d_work))
+        out[0] = 1.0 - d_known
+        out[1] = d_known * d_trans
+        out[2:] = (d_known * (1.0 - d_trans)) * d_work
+        return normalise_discriminant(out)
 
     # ------------------------------------------------------------------ recognition
     def _class_of_state(self) -> np.ndarray:
@@ -392,7 +432,9 @@ class WorkcellRecognizer(Recognizer):
         # action_names index of each state's class (transfer = 0, sites follow)
         action_of_state = class_of_state - 1
         G = bank.G
+        n_cells = bank.S * G
         buf: deque = deque(maxlen=W)
+        best_match = [0.0]  # level-2 matching quality of the frame, set by the observation model
         T = package.meta.frame_count
         for t in range(T):
             z = wrist_raw[t]
@@ -403,26 +445,30 @@ class WorkcellRecognizer(Recognizer):
             d_out: Optional[np.ndarray] = None
             quality: Optional[float] = None
             if window is not None:
-                d_out = self.discriminants(window[None], sites)[0]
+                d_out = self.discriminants_one(window, sites)
                 d_state = d_out[class_of_state]
 
                 def observation(state: np.ndarray, phase: np.ndarray) -> np.ndarray:
-                    bins = bank.phase_bin(phase)
-                    keys, inverse = np.unique(state * G + bins, return_inverse=True)
-                    sims = bank.match(window, keys // G, keys % G, cfg.eps)
+                    # the occupied (state, phase bin) cells, without a sort
+                    key = state * G + bank.phase_bin(phase)
+                    occupied = np.zeros(n_cells, dtype=bool)
+                    occupied[key] = True
+                    keys = np.flatnonzero(occupied)
+                    inverse = (np.cumsum(occupied) - 1)[key]
+                    sims = bank.match_cells(window, keys, cfg.eps)
                     match = sims[inverse]
-                    observation.best = float(sims.max())
+                    best_match[0] = float(sims.max())
                     return (match**cfg.match_power if cfg.match_power != 1.0 else match) * d_state[state] + cfg.weight_floor
 
                 pf.step(observation)
-                quality = observation.best
+                quality = best_match[0]
             else:
                 pf.step(None, predict_only=True)
             state_lik = pf.state_likelihood()
             action_lik = np.bincount(action_of_state, weights=state_lik, minlength=len(action_names))
             mode, events = safety.step(t, None if d_out is None else float(d_out[0]), quality, lost)
             action_dict = {a: float(action_lik[i]) for i, a in enumerate(action_names)}
-            elapsed = self._elapsed(pf, action_of_state, durations_frames, len(action_names), action_names)
+            elapsed = self._elapsed(pf, action_of_state, durations_frames, len(action_names), action_names) if cfg.backdate else {}
             events = events + segments.step(t, action_dict if window is not None else {}, mode == SAFETY, elapsed, safety.start_frame)
             if t == T - 1:
                 events += segments.finish(t)

@@ -8,10 +8,14 @@ it is read off the likelihoods; this is the rule used here (docs/workcell.md):
 - a candidate different from the open segment's class is *confirmed* after
   ``confirm_frames`` consecutive frames; the open segment then closes and
   the new one opens;
-- the new segment's begin is dated back by the phase: the particles of
-  the winning class say the action is ``phase * L`` frames under way
-  (``L`` its mean duration), so begin = frame - phase * L; the previous
-  segment ends the frame before (never before its own begin);
+- the new segment begins at the first frame of that run (the frame its
+  class first led); the previous segment ends the frame before (never
+  before its own begin).  Optionally (``elapsed`` given, recogniser
+  parameter ``backdate=1``) the begin is instead dated back by the phase:
+  the particles of the winning class say the action is ``phase * L``
+  frames under way (``L`` its mean duration), begin = frame - phase * L.
+  On the simulated dataset that overshoots (about -220 ms mean begin
+  delay against +130 ms for the first-lead rule), so it is off by default;
 - entering safety mode closes the open segment at the frame before the
   safety episode starts.
 
@@ -79,7 +83,8 @@ class SegmentExtractor:
             else:
                 self._cand, self._cand_run = cand, 1
             if self._cand_run >= self.confirm_frames:
-                begin = int(round(frame - elapsed.get(cand, 0.0)))
+                first_lead = frame - self._cand_run + 1
+                begin = int(round(frame - elapsed[cand])) if cand in elapsed else first_lead
                 lower = (self.open.start + 1) if self.open is not None else self._last_end + 1
                 begin = min(max(begin, lower), frame)
                 if self.open is not None:
