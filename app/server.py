@@ -9,6 +9,7 @@ carry it (header ``X-Actrec-Token``, ``Authorization: Bearer``, or the
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import ipaddress
 import os
@@ -97,7 +98,16 @@ def create_app(data_dir: str | os.PathLike | None = None, token: Optional[str] =
         viewer = WebViewer(viewer_port or free_port())
     ctx = AppContext(store=store, jobs=jobs, runs=RunService(store, jobs, viewer, live_grace_s=live_grace_s), viewer=viewer, token=token or None)
 
+    @contextlib.asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        ctx.runs.close_all()
+        jobs.shutdown()
+        if viewer is not None:
+            viewer.stop()
+
     app = FastAPI(
+        lifespan=lifespan,
         title="actrec",
         version="1",
         description="Upload multi-camera sequences, label ground truth, run recognition (Li et al. tabletop; Hahn et al. workcell) live into the Rerun viewer, and read the evaluation. Data formats: docs/formats.md.",
@@ -162,13 +172,6 @@ def create_app(data_dir: str | os.PathLike | None = None, token: Optional[str] =
     @app.get("/favicon.ico", include_in_schema=False)
     def favicon():
         return RedirectResponse("/static/favicon.svg")
-
-    @app.on_event("shutdown")
-    def _shutdown() -> None:
-        ctx.runs.close_all()
-        jobs.shutdown()
-        if viewer is not None:
-            viewer.stop()
 
     return app
 
