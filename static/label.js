@@ -206,7 +206,7 @@ function renderPalette() {
   const v = S.vocab[S.layer] || [];
   const layerSel = el('select', { id: 'layer-select', onchange: (e) => { S.layer = e.target.value; S.current = 0; renderPalette(); } },
     LAYERS_OF[S.seq.scenario].map((l) => el('option', { value: l, selected: l === S.layer }, l)));
-  const chips = v.map((entry, i) => el('span', { class: `chip${i === S.current ? ' active' : ''}`, dataset: { index: i }, style: `border-color:${colorFor(entryName(entry))}`, onclick: () => pickLabel(i) },
+  const chips = v.map((entry, i) => el('span', { class: `chip${i === S.current ? ' active' : ''}`, dataset: { index: i, name: entryName(entry) }, style: `border-color:${colorFor(entryName(entry))}`, onclick: () => pickLabel(i) },
     i < 10 ? el('b', {}, (i + 1) % 10) : null, entryName(entry)));
   const add = el('input', { id: 'new-label', size: 14, placeholder: S.layer === 'primitive' ? 'new: verb object' : 'new label',
     onkeydown: (e) => {

@@ -16,18 +16,19 @@ K = [[60.0, 0.0, 32.0], [0.0, 60.0, 24.0], [0.0, 0.0, 1.0]]
 W, H = 64, 48
 
 
-def frame_image(frame: int, cam_index: int) -> np.ndarray:
+def frame_image(frame: int, cam_index: int, background=(40, 40, 40)) -> np.ndarray:
     """A frame whose content encodes its index: a bright column at x = frame mod W, row band per camera."""
-    img = np.full((H, W, 3), 40, np.uint8)
+    img = np.empty((H, W, 3), np.uint8)
+    img[:] = background
     img[:, frame % W] = 255
     img[cam_index * 8:(cam_index + 1) * 8, :, 2] = 200
     return img
 
 
-def write_video(path: Path, frames: int, cam_index: int = 0, fps: float = 15.0, size=(W, H)) -> Path:
+def write_video(path: Path, frames: int, cam_index: int = 0, fps: float = 15.0, size=(W, H), background=(40, 40, 40)) -> Path:
     with FrameWriter(path, fps, size[0], size[1]) as w:
         for f in range(frames):
-            img = frame_image(f, cam_index)
+            img = frame_image(f, cam_index, background)
             if (img.shape[1], img.shape[0]) != size:
                 import cv2
 
@@ -36,14 +37,14 @@ def write_video(path: Path, frames: int, cam_index: int = 0, fps: float = 15.0, 
     return path
 
 
-def tabletop_package(root: Path, seq_id: str = "tt-1", frames: int = 30, cameras=("cam1", "cam2"), video: bool = True, labels: bool = True) -> Path:
+def tabletop_package(root: Path, seq_id: str = "tt-1", frames: int = 30, cameras=("cam1", "cam2"), video: bool = True, labels: bool = True, background=(40, 40, 40)) -> Path:
     """A tabletop package: cameras with MJPG video, a hand track, and (optionally) annotations.json."""
     root = Path(root)
     cams = [CameraSpec(id=c, video=f"{c}.avi" if video else None, width=W, height=H, K=K, tilt_deg=20.0, pan_deg=10.0 * i) for i, c in enumerate(cameras)]
     meta = SequenceMeta(format="actrec.sequence/1", id=seq_id, scenario="tabletop", fps=15.0, frame_count=frames, cameras=cams, hand="hand2d.csv")
     if video:
         for i, c in enumerate(cams):
-            write_video(root / c.video, frames, i)
+            write_video(root / c.video, frames, i, background=background)
     xy = {c: np.stack([np.linspace(5, 55, frames), np.full(frames, 20.0)], axis=1) for c in cameras}
     ann = None
     if labels:
