@@ -230,3 +230,23 @@ def test_video_shows_the_limb_where_the_cameras_project_it(workcell_small_video)
         assert max(means) - min(means) > 3.0  # lighting changes over the sequence
         corner = (slice(0, 40), slice(0, 40))  # static background: only noise (and lighting) differ
         assert 1.0 < np.std(first[corner] - second[corner]) < 10.0
+
+
+def test_rig_resolves_the_wrist_to_about_2cm():
+    """0.8 px contour error -> ~2 cm triangulated wrist at the far end (3.3 m), and the limb3d
+    noise model agrees with what the rig's triangulation gives."""
+    from core.geometry import triangulate
+    from core.sim.workcell import TRACKER_PIXEL_SIGMA, Viewpoint
+
+    rng = np.random.default_rng(0)
+    for distance in (2.2, 3.3):
+        sim = simulate_sequence(3, "p3", "test", 300, viewpoint=Viewpoint(distance, 10.0, 33.0, 0.0), gaps=False, video=False)
+        wrist = sim.truth[::3, 1]
+        err = []
+        for w in wrist:
+            uv = np.stack([c.project(w) for c in sim.cameras]) + rng.normal(0.0, TRACKER_PIXEL_SIGMA, (3, 2))
+            err.append(np.linalg.norm(triangulate(sim.cameras, uv) - w))
+        tri = np.median(err)
+        limb = np.median(np.linalg.norm(sim.limb.wrist[::3] - wrist, axis=1))
+        assert tri < 0.025
+        assert 0.6 < limb / tri < 1.8

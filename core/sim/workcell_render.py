@@ -34,6 +34,7 @@ import numpy as np
 
 from core.geometry import Camera
 from core.progress import Progress
+from core.sim.workcell_motion import SITE_FEATURES
 from core.video import FrameWriter
 
 # Colours (BGR, 0-255) before lighting.
@@ -271,10 +272,7 @@ def _scene() -> tuple[list[list[Quad]], list[list[Quad]], list[tuple[np.ndarray,
     socket = Quad(np.array([0.19, -0.14, 1.022]), np.array([0.06, 0.0, 0.0]), np.array([0.0, 0.07, 0.0]),
                   _face_texture(rng, np.array([25.0, 25.0, 28.0]), contrast=0.1))
     engine.append([clean, socket])
-    screws = [
-        (np.array([-0.12, 0.06, 0.956]), 0.014, np.array([190.0, 195.0, 200.0])),
-        (np.array([0.10, 0.08, 0.956]), 0.014, np.array([190.0, 195.0, 200.0])),
-    ]
+    screws = [(SITE_FEATURES[k] + np.array([0.0, 0.0, 0.001]), 0.014, np.array([190.0, 195.0, 200.0])) for k in ("screw1", "screw2")]
     return room, engine, screws
 
 
