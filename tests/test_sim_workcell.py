@@ -13,6 +13,7 @@ from core.sim.workcell import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     RIG_DISTANCE_RANGE,
+    covers_cycle,
     dataset_plan,
     rig_centre,
     simulate_sequence,
@@ -60,8 +61,10 @@ def test_dataset_layout_and_round_trip(workcell_small):
         ann = read_annotations(out / "annotations" / f"{pkg.id}.json", pkg.meta.frame_count)
         # re-simulating from the manifest's seed reproduces the package exactly (no loss in the files)
         plan = plans[pkg.id]
-        sim = simulate_sequence(plan["seed"], plan["person"], plan["split"], plan["frames"], sequence_id=pkg.id,
+        assert e["frames"] >= plan["frames"]
+        sim = simulate_sequence(plan["seed"], plan["person"], plan["split"], e["frames"], sequence_id=pkg.id,
                                 disturbances=plan["disturbances"], person_seed=manifest["seed"], video=False)
+        assert covers_cycle(sim)
         np.testing.assert_array_equal(np.isnan(pkg.limb.joints), np.isnan(sim.limb.joints))
         np.testing.assert_array_equal(np.nan_to_num(pkg.limb.joints), np.nan_to_num(sim.limb.joints))
         assert ann.model_dump() == sim.annotations.model_dump()
@@ -207,7 +210,7 @@ def test_video_shows_the_limb_where_the_cameras_project_it(workcell_small_video)
     manifest = {e["id"]: e for e in json.loads((out / "manifest.json").read_text())["sequences"]}
     pkg = load_package(packages[1])
     plan = {p["id"]: p for p in dataset_plan(4, small=True)}[pkg.id]
-    sim = simulate_sequence(plan["seed"], plan["person"], plan["split"], plan["frames"], sequence_id=pkg.id,
+    sim = simulate_sequence(plan["seed"], plan["person"], plan["split"], pkg.meta.frame_count, sequence_id=pkg.id,
                             disturbances=plan["disturbances"], person_seed=4)
     assert manifest[pkg.id]["disturbances"] == sim.disturbances
     frames = range(5, pkg.meta.frame_count, 12)

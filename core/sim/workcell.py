@@ -63,6 +63,7 @@ TRAIN_FRAMES = 400
 TEST_FRAMES_RANGE = (300, 420)
 N_TEST = 20
 DISTURBED_FRACTION = 0.4
+MAX_FRAMES_PER_SEQUENCE = 700  # a test sequence grows in steps of 30 frames until it holds every working action
 
 
 @dataclass
@@ -407,6 +408,13 @@ def dataset_plan(seed: int, small: bool) -> list[dict]:
     return plan
 
 
+def covers_cycle(sim: SimulatedSequence) -> bool:
+    """Whether every working action of the cycle occurs at least once, not cut by the sequence's ends."""
+    last = sim.meta.frame_count - 1
+    whole = {l.label for l in sim.annotations.layer("action") if l.start_frame > 0 and l.end_frame < last}
+    return set(CYCLE) <= whole
+
+
 def simulate_dataset(out: Path, seed: int = 1, video: bool = True, small: bool = False) -> list[Path]:
     """Write a WORKCELL dataset to ``out`` and return the package directories.
 
@@ -415,7 +423,9 @@ def simulate_dataset(out: Path, seed: int = 1, video: bool = True, small: bool =
     ``video=False``), ``out/annotations/<sequence-id>.json`` and
     ``out/manifest.json`` (per sequence: id, person, teacher, split,
     viewpoint, disturbances).  Default: 2 training sequences (one per
-    teacher, 400 frames) + 20 test sequences (300-420 frames, 8 persons);
+    teacher, 400 frames) + 20 test sequences (at least 300-420 frames, 8
+    persons; a sequence is lengthened in steps of 30 frames until it holds
+    every working action whole, as the paper's did);
     ``small=True``: 1 training + 2 test sequences of 300 frames.
     """
     out = Path(out)
@@ -427,10 +437,16 @@ def simulate_dataset(out: Path, seed: int = 1, video: bool = True, small: bool =
     manifest = []
     try:
         for entry in plan:
-            sim = simulate_sequence(
-                entry["seed"], entry["person"], entry["split"], entry["frames"], sequence_id=entry["id"],
-                disturbances=entry["disturbances"], person_seed=int(seed), video=video,
-            )
+            frames = entry["frames"]
+            while True:
+                sim = simulate_sequence(
+                    entry["seed"], entry["person"], entry["split"], frames, sequence_id=entry["id"],
+                    disturbances=entry["disturbances"], person_seed=int(seed), video=video,
+                )
+                # Hahn et al.: "each sequence contains the working actions listed in Table 1"
+                if covers_cycle(sim) or frames >= MAX_FRAMES_PER_SEQUENCE:
+                    break
+                frames += 30
             pkg = write_sequence(sim, out / sim.id, video=video, progress=bar if video else None)
             write_annotations(out / "annotations" / f"{sim.id}.json", sim.annotations)
             manifest.append(sim.manifest_entry())
