@@ -142,6 +142,7 @@ class Person:
     grasp_dwell_s: float
     approach_angle_deg: float  # approach direction relative to object->shoulder
     lift_height: float
+    pour_side_deg: float  # where the container is held when pouring: 0 between cup and body, 90 to the person's right
     pour_hold_s: float
     tremor_m: float  # physiological jitter amplitude
     variability: float  # relative repetition-to-repetition spread
@@ -153,12 +154,12 @@ class Person:
 PERSONS: dict[str, Person] = {
     "p1": Person(
         "p1", speed=1.0, arc_height=0.11, lateral_bulge=0.04, velocity_skew=1.15, grasp_dwell_s=0.40,
-        approach_angle_deg=10.0, lift_height=0.10, pour_hold_s=1.4, tremor_m=0.0025, variability=0.12,
+        approach_angle_deg=10.0, lift_height=0.10, pour_side_deg=55.0, pour_hold_s=1.4, tremor_m=0.0025, variability=0.12,
         distractor_rate=0.35, shoulder=(-0.20, 0.62, 0.44), rest=(-0.16, 0.32, 0.03),
     ),
     "p2": Person(
         "p2", speed=1.30, arc_height=0.06, lateral_bulge=-0.06, velocity_skew=0.9, grasp_dwell_s=0.22,
-        approach_angle_deg=-25.0, lift_height=0.14, pour_hold_s=1.0, tremor_m=0.0040, variability=0.18,
+        approach_angle_deg=-25.0, lift_height=0.14, pour_side_deg=25.0, pour_hold_s=1.0, tremor_m=0.0040, variability=0.18,
         distractor_rate=0.5, shoulder=(-0.14, 0.58, 0.40), rest=(-0.05, 0.28, 0.06),
     ),
 }
@@ -455,7 +456,8 @@ class _Choreography:
         start = self.frame
         tb = self.objects[target]
         tk = OBJECT_KINDS[target]
-        d = self.shoulder_dir(tb, self.rng.normal(0.0, 15.0))
+        # a right hand pours from the right of the cup (pronating the wrist tilts the container leftwards)
+        d = self.shoulder_dir(tb, self.rng.normal(self.person.pour_side_deg, 15.0))
         if container == "sugar":  # a spoon of sugar: short turn-over right above the cup
             pose = tb + d * 0.03 + np.array([0, 0, tk.height + self.vary(0.06)])
             max_tilt, hold = math.radians(self.rng.uniform(100, 130)), self.vary(0.5)
