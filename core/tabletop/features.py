@@ -35,7 +35,7 @@ GAMMA_BINS = 3
 MIN_MOTION_FOR_ANGLE = 0.01
 
 
-RADIUS_RULES = ("half_width", "half_diagonal", "mean_half")
+RADIUS_RULES = ("half_width", "half_max", "half_diagonal", "mean_half")
 
 
 def object_radius(w: np.ndarray, h: np.ndarray, rule: str = "half_width") -> np.ndarray:
@@ -51,6 +51,7 @@ def object_radius(w: np.ndarray, h: np.ndarray, rule: str = "half_width") -> np.
       depth with the object's own height, which says nothing about the
       footprint (a tall plant would otherwise get a vicinity covering a
       third of the image).
+    - ``half_max``: ``r = max(w, h) / 2``, the larger image extent.
     - ``half_diagonal``: ``r = sqrt(w^2 + h^2) / 2``, the circle around the box.
     - ``mean_half``: ``r = (w + h) / 4``.
     """
@@ -58,6 +59,8 @@ def object_radius(w: np.ndarray, h: np.ndarray, rule: str = "half_width") -> np.
     h = np.asarray(h, dtype=float)
     if rule == "half_width":
         return 0.5 * w
+    if rule == "half_max":
+        return 0.5 * np.maximum(w, h)
     if rule == "half_diagonal":
         return 0.5 * np.sqrt(w * w + h * h)
     if rule == "mean_half":
@@ -203,7 +206,9 @@ def segment_thread(feat: ThreadFeatures, exit_frames: int = 1) -> list[tuple[int
     or when the object is newly detected while the hand is already inside it
     (it was put down).  It ends when the hand leaves the vicinity; an object
     lost meanwhile (taken) keeps its last vicinity, so the segment ends once
-    the hand has moved away from where it stood.  ``exit_frames``: how many
+    the hand has moved away from where it stood.  An object that reappears
+    while a segment is open (taken and put down again within the vicinity)
+    closes it and starts a new one.  ``exit_frames``: how many
     consecutive frames the hand must be outside before the segment ends (1:
     the paper's rule; more tolerates tracking noise on the border).  Frames
     without a hand position keep the segment as it is.
@@ -226,6 +231,11 @@ def segment_thread(feat: ThreadFeatures, exit_frames: int = 1) -> list[tuple[int
                 open_start, last_inside, outside_run = t, t, 0
             continue
         if not known[t]:
+            continue
+        if present[t] and t > 0 and not present[t - 1] and inside[t]:
+            # the object was put down while a segment was open: that starts a new segment (Li et al. II-A)
+            segs.append((open_start, t - 1))
+            open_start, last_inside, outside_run = t, t, 0
             continue
         if inside[t]:
             last_inside, outside_run = t, 0

@@ -62,10 +62,10 @@ class TrainParams:
     """Choices the paper leaves open (defaults and reasons: docs/tabletop.md)."""
 
     beta: float = 3.0  # Li et al. III-A
-    radius_rule: str = "half_width"
+    radius_rule: str = "half_max"
     adapt_vicinity: bool = True
     vicinity_quantile: float = 0.9
-    vicinity_target: float = 0.9
+    vicinity_target: float = 0.7
     vicinity_max_scale: float = 4.0
     start_prior: bool = True
     start_prior_pseudocount: float = 0.0
@@ -116,6 +116,8 @@ RUN_DEFAULTS: dict[str, Any] = {
     "top_down": False,
     "seed": 0,
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
+    "detection": "peak",  # "peak": at the highest Pend of the segment; "first": at the first crossing (the paper's literal rule)
+    "nms_frames": 8,
 }
 
 
@@ -439,13 +441,17 @@ class TabletopRecognizer(Recognizer):
         fp.validate()
         return fp, p
 
-    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool) -> np.ndarray:
-        """The probabilities with which particles start each model of an object's filter in a new segment.
+    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The probabilities with which particles start each model of an object's filter in a new segment:
+        ``(first frame, later restarts)``.
 
         - Learned start prior (our addition, ``start_prior``): how often each
           model began a training segment that started the same way
           (``"enter"`` or ``"appear"``, Li et al. II-A's two start rules),
-          plus a pseudo-count; uniform without training counts.
+          plus a pseudo-count; the same prior serves the segment's first
+          frame and the later restarts (the M fresh particles per frame).
+          (Drawing later restarts uniformly among the allowed models was
+          tried: more insertions.)  Uniform without training counts.
         - Top-down path (Li et al. Fig. 1a, ``top_down=True``): primitives the
           task layer does not predict next get probability 0; when it
           predicts none of this object's primitives, all stay possible.
@@ -464,7 +470,8 @@ class TabletopRecognizer(Recognizer):
                 mask = np.array([n == BACKGROUND or n in predicted for n in names], dtype=float)
                 # the learned start prior and the prediction may disagree: then the prediction alone decides
                 prior = prior * mask if np.sum(prior * mask) > 0 else mask
-        return prior / prior.sum()
+        prior = prior / prior.sum()
+        return prior, prior
 
     def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:
         """Recognise one camera of a package frame by frame (Li et al. II, Fig. 1a)."""
@@ -488,7 +495,14 @@ class TabletopRecognizer(Recognizer):
             seg_of.append(lab)
         filters: dict[int, ParticleFilter] = {}
         fired: dict[int, set[str]] = {}
+        peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
+        pending: dict[int, list[Event]] = {}  # frame at which they become final -> events
         detected: list[str] = []
+        mode = str(p["detection"])
+        if mode not in ("peak", "first"):
+            raise ValueError(f"detection must be 'peak' or 'first', got {mode!r}")
+        nms = int(p["nms_frames"])
+        exit_lag = self.train_params_.exit_frames
         for t in range(T):
             trace = TabletopTrace(frame=t, camera=camera)
             h = hand[t]
@@ -509,30 +523,56 @@ class TabletopRecognizer(Recognizer):
                     filters[i] = ParticleFilter(self.tables(typ), fp, rng)
                 pf = filters[i]
                 if new_segment:
-                    pf.reset(self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"])))
+                    pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"])))
                     fired[i] = set()
-                if not th.valid[t]:
-                    continue  # no hand this frame: the filter waits
-                pend = pf.step(th.continuous[t], int(symbols[i][t]))
-                trace.particles[obj] = pf.snapshot()
-                names = pf.tables.names
-                best_k, best_v = -1, fp.threshold
-                for k, name in enumerate(names):
-                    if not pf.tables.reports[k]:
-                        continue
-                    trace.pend[f"{obj}/{split_symbol(name)[0]}"] = float(pend[k])
-                    if pend[k] > best_v and name not in fired[i]:
-                        best_k, best_v = k, float(pend[k])
-                if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
-                    name = names[best_k]
-                    fired[i].add(name)
-                    detected.append(name)
-                    verb, otype = split_symbol(name)
-                    trace.events.append(Event(layer="primitive", label=verb, object=otype, frame=t, score=round(best_v, 6)))
+                    peaks[i] = {}
+                segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
+                if th.valid[t]:
+                    pend = pf.step(th.continuous[t], int(symbols[i][t]))
+                    trace.particles[obj] = pf.snapshot()
+                    names = pf.tables.names
+                    best_k, best_v = -1, fp.threshold
+                    for k, name in enumerate(names):
+                        if not pf.tables.reports[k]:
+                            continue
+                        trace.pend[f"{obj}/{split_symbol(name)[0]}"] = float(pend[k])
+                        if pend[k] > fp.threshold and pend[k] > peaks[i].get(name, (0.0, -1))[0]:
+                            peaks[i][name] = (float(pend[k]), t)
+                        if pend[k] > best_v and name not in fired[i]:
+                            best_k, best_v = k, float(pend[k])
+                    if mode == "first" and best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
+                        name = names[best_k]
+                        fired[i].add(name)
+                        pending.setdefault(t, []).append(self._event(name, t, best_v))
+                if mode == "peak" and segment_ends and peaks[i]:
+                    # the segment is known to have ended once the hand has been outside for exit_frames frames
+                    final = min(T - 1, t + exit_lag)
+                    pending.setdefault(final, []).extend(self._event(n, f, v) for n, (v, f) in self._suppress(peaks[i], nms, max_per_segment))
+            for ev in sorted(pending.pop(t, []), key=lambda e: e.frame or 0):
+                trace.events.append(ev)
+                detected.append(primitive_symbol(ev.label or "", ev.object or ""))
             if t == T - 1 and self.tasks_ is not None:
                 label, score = self.tasks_.decide(detected)
                 trace.events.append(Event(layer="task", label=label, start_frame=0, end_frame=T - 1, score=round(score, 6) if math.isfinite(score) else None))
             yield trace
+
+    @staticmethod
+    def _event(name: str, frame: int, score: float) -> Event:
+        verb, otype = split_symbol(name)
+        return Event(layer="primitive", label=verb, object=otype, frame=int(frame), score=round(float(score), 6))
+
+    @staticmethod
+    def _suppress(peaks: Mapping[str, tuple[float, int]], nms_frames: int, max_count: int) -> list[tuple[str, tuple[float, int]]]:
+        """Duplicate suppression in one segment: each primitive once, at its highest end probability;
+        of several primitives whose peaks lie within ``nms_frames`` of each other only the strongest."""
+        kept: list[tuple[str, tuple[float, int]]] = []
+        for name, (v, f) in sorted(peaks.items(), key=lambda kv: -kv[1][0]):
+            if any(abs(f - kf) <= nms_frames for _, (_, kf) in kept):
+                continue
+            if max_count > 0 and len(kept) >= max_count:
+                break
+            kept.append((name, (v, f)))
+        return kept
 
     def detected_sequence(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> list[str]:
         """The primitive symbols a run detects, in order (the task layer's input)."""

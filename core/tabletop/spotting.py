@@ -63,6 +63,19 @@ class SpotterTables:
     def n_models(self) -> int:
         return len(self.names)
 
+    def __post_init__(self) -> None:
+        # flat views indexed by j = p * S + q: one gather per quantity in the hot loop
+        P, S, D = self.mean.shape
+        self.n_pad = S
+        self.flat_cum_trans = self.cum_trans.reshape(P * S, S)
+        self.flat_cum_start = self.cum_start
+        self.flat_endprob = self.endprob.reshape(P * S)
+        self.flat_finalprob = self.finalprob.reshape(P * S)
+        self.flat_mean = self.mean.reshape(P * S, D)
+        self.flat_inv_var = 1.0 / self.var.reshape(P * S, D)
+        self.flat_log_norm = -0.5 * np.log(self.var.reshape(P * S, D)).sum(axis=1)
+        self.flat_log_sym_t = np.ascontiguousarray(self.log_sym.reshape(P * S, -1).T)  # (V, P*S)
+
     @classmethod
     def build(cls, hmms: TiedMixtureHMMSet, names: Sequence[str], reports: Optional[Sequence[bool]] = None) -> "SpotterTables":
         if not names:
@@ -162,24 +175,33 @@ class ParticleFilter:
         self.weight = np.full(N, 1.0 / N)
         self.started = False
         self.prior_cum = np.cumsum(np.full(tables.n_models, 1.0 / tables.n_models))
+        self.restart_cum = self.prior_cum
+        self.first_step = True
 
-    def reset(self, prior: Optional[np.ndarray] = None) -> None:
+    def reset(self, prior: Optional[np.ndarray] = None, restart_prior: Optional[np.ndarray] = None) -> None:
         """Start a new segment: every particle is fresh at the next step.
 
-        ``prior`` (P,) the probabilities with which a restarting particle
-        draws each primitive ("the current possible primitives of this
-        object"); None: uniform.  Zeros forbid a primitive.
+        ``prior`` (P,) the probabilities with which the particles of the
+        segment's first frame draw each primitive; ``restart_prior`` those of
+        later restarts (the M fresh particles of every frame and the ones
+        whose primitive ended: "the current possible primitives of this
+        object").  None: uniform; ``restart_prior`` None: as ``prior``.
+        Zeros forbid a primitive.
         """
         self.started = False
         self.term[:] = True
         self.weight[:] = 1.0 / self.params.n_particles
+        self.prior_cum = self._cum(prior)
+        self.restart_cum = self.prior_cum if restart_prior is None else self._cum(restart_prior)
+
+    def _cum(self, prior: Optional[np.ndarray]) -> np.ndarray:
         P = self.tables.n_models
         pr = np.full(P, 1.0 / P) if prior is None else np.asarray(prior, dtype=float)
         if pr.shape != (P,) or np.any(pr < 0) or not np.isfinite(pr).all() or pr.sum() <= 0:
             raise ValueError(f"primitive prior must be {P} non-negative numbers with a positive sum")
         cum = np.cumsum(pr / pr.sum())
         cum[-1] = 1.0
-        self.prior_cum = cum
+        return cum
 
     def _draw_theta(self, n: int) -> np.ndarray:
         D = self.theta.shape[1]
@@ -193,7 +215,9 @@ class ParticleFilter:
         if not self.started:
             self.term[:] = True
             self.started = True
+            self.first_step = True
             return
+        self.first_step = False
         idx = systematic_resample(self.weight, N - M, self.rng)
         self.prim[: N - M] = self.prim[idx]
         self.state[: N - M] = self.state[idx]
@@ -202,46 +226,50 @@ class ParticleFilter:
         self.term[N - M :] = True
 
     def predict(self) -> None:
-        """Predict step (Li et al. II-B, Fig. 1b): transitions, primitive restarts, theta random walk, e."""
+        """Predict step (Li et al. II-B, Fig. 1b): transitions, primitive restarts, theta random walk, e.
+
+        Vectorised without boolean indexing: every particle gets both a
+        continuing and a restarting proposal and ``np.where`` picks by its
+        terminal flag (cheaper than gathering the subsets).
+        """
         t = self.tables
         rng = self.rng
         N = self.params.n_particles
-        restart = self.term.copy()
-        cont = ~restart
-        # continuing particles: q_t ~ A[q_{t-1}] given the primitive goes on; theta random walk
-        if cont.any():
-            p, q = self.prim[cont], self.state[cont]
-            self.state[cont] = _categorical(t.cum_trans[p, q], rng.random(p.shape[0]))
-            if self.params.scaling and self.params.sigma_theta > 0:
-                th = self.theta[cont] + rng.normal(0.0, self.params.sigma_theta, size=(p.shape[0], self.theta.shape[1]))
-                self.theta[cont] = _reflect(th, self.params.theta_low, self.params.theta_high)
-        # terminated and fresh particles: a new primitive among the possible ones, q from Pi, fresh theta
-        n_new = int(restart.sum())
-        if n_new:
-            p = np.minimum(np.searchsorted(self.prior_cum, rng.random(n_new), side="right"), t.n_models - 1)
-            self.prim[restart] = p
-            self.state[restart] = _categorical(t.cum_start[p], rng.random(n_new))
-            self.theta[restart] = self._draw_theta(n_new)
+        restart = self.term
+        S = t.n_pad
+        # continuing: q_t ~ A[q_{t-1}] given the primitive goes on
+        j = self.prim * S + self.state
+        q_cont = _categorical(t.flat_cum_trans[j], rng.random(N))
+        # restarting (terminated or fresh): a new primitive from the prior, q from its Pi
+        cum = self.prior_cum if self.first_step else self.restart_cum
+        p_new = np.minimum(np.searchsorted(cum, rng.random(N), side="right"), t.n_models - 1)
+        q_new = _categorical(t.flat_cum_start[p_new], rng.random(N))
+        self.prim = np.where(restart, p_new, self.prim)
+        self.state = np.where(restart, q_new, q_cont)
+        D = self.theta.shape[1]
+        if self.params.scaling:
+            fresh = rng.uniform(self.params.theta_low, self.params.theta_high, size=(N, D))
+            walked = self.theta + rng.normal(0.0, self.params.sigma_theta, size=(N, D)) if self.params.sigma_theta > 0 else self.theta
+            self.theta = np.where(restart[:, None], fresh, _reflect(walked, self.params.theta_low, self.params.theta_high))
         # the terminal flag of the new state
-        self.term = rng.random(N) < t.endprob[self.prim, self.state]
+        self.term = rng.random(N) < t.flat_endprob[self.prim * S + self.state]
 
     def log_likelihood(self, x: np.ndarray, y: int) -> np.ndarray:
         """log p(o_t | s_t) per particle: Li et al. Eq. 7 over the continuous dimensions
-        (mean scaled by theta, variance unchanged) times the discrete gamma probability."""
+        (mean scaled by theta, variance unchanged) times the discrete gamma probability
+        (constant terms dropped: they cancel in Eq. 6)."""
         t = self.tables
-        mu = t.mean[self.prim, self.state] * self.theta
-        var = t.var[self.prim, self.state]
-        diff = x[None, :] - mu
-        ll = -0.5 * np.sum(diff * diff / var + np.log(var), axis=1)
+        j = self.prim * t.n_pad + self.state
+        diff = x[None, :] - t.flat_mean[j] * self.theta
+        ll = t.flat_log_norm[j] - 0.5 * np.einsum("nd,nd->n", diff * diff, t.flat_inv_var[j])
         if y >= 0:
-            ll = ll + t.log_sym[self.prim, self.state, y]
+            ll = ll + t.flat_log_sym_t[y, j]
         return ll
 
     def update(self, x: np.ndarray, y: int) -> None:
         """Update step: weights by Li et al. Eq. 6 (normalised observation likelihoods)."""
         ll = self.log_likelihood(x, y)
-        ll -= ll.max()
-        w = np.exp(ll)
+        w = np.exp(ll - ll.max())
         self.weight = w / w.sum()
 
     def end_probability(self) -> np.ndarray:
@@ -256,7 +284,7 @@ class ParticleFilter:
         state longer than 5 frames.
         """
         t = self.tables
-        return np.bincount(self.prim, weights=self.weight * t.finalprob[self.prim, self.state], minlength=t.n_models)
+        return np.bincount(self.prim, weights=self.weight * t.flat_finalprob[self.prim * t.n_pad + self.state], minlength=t.n_models)
 
     def step(self, x: np.ndarray, y: int) -> np.ndarray:
         """One frame: select, predict, update; returns the end probabilities (P,)."""
@@ -273,12 +301,13 @@ class ParticleFilter:
 
 
 def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Keep a random walk inside [lo, hi] by reflecting at the borders (no pile-up at the bounds)."""
+    """Keep a random walk inside [lo, hi] by reflecting at the borders (no pile-up at the bounds);
+    steps larger than the range are clipped after one reflection."""
     if hi <= lo:
         return np.full_like(x, lo)
-    span = hi - lo
-    y = np.mod(x - lo, 2 * span)
-    return lo + np.where(y > span, 2 * span - y, y)
+    y = np.where(x < lo, 2 * lo - x, x)
+    y = np.where(y > hi, 2 * hi - y, y)
+    return np.clip(y, lo, hi)
 
 
 class LoopParticleFilter:
