@@ -1,24 +1,27 @@
 """Adaptive skin-colour segmentation (Li et al. II-A, after Fritsch [1]).
 
-The skin model is a Gaussian in the chroma plane (Cr, Cb) of YCrCb, which
-separates colour from brightness so shading and different skin tones (which
-differ mostly in luma) share one model.  A pixel is skin when
+The skin model is a Gaussian in normalised rg chromaticity,
+``r = R / (R+G+B)``, ``g = G / (R+G+B)``: a global change of brightness (a
+cloud, a lamp dimming, shading on the hand) scales R, G, B alike and leaves
+(r, g) unchanged, and skin tones, which differ mostly in brightness, share
+one model.  A pixel is skin when
 
 - its Mahalanobis distance to the skin Gaussian is below ``max_mahalanobis``,
 - it is more likely under the skin Gaussian than under the background
-  chroma histogram (a two-class Bayes decision, so a wooden table that is
-  almost skin-coloured stays background), and
-- its luma is neither too dark nor saturated (no reliable chroma there).
+  chromaticity histogram (a two-class Bayes decision, so a wooden table that
+  is almost skin-coloured stays background), and
+- it is neither too dark nor saturated (no reliable chromaticity there).
 
-The model adapts: :meth:`AdaptiveSkinModel.adapt` blends in the chroma
-statistics of the tracked hand's pixels (exponential forgetting), and
+The model adapts: :meth:`AdaptiveSkinModel.adapt` blends in the statistics of
+the tracked hand's pixels (exponential forgetting) and
 :meth:`AdaptiveSkinModel.adapt_background` those of the pixels away from the
-hand, so the decision follows lighting drift and the actual person.
+hand, so the decision follows colour drift of the light and the actual person;
+an anchor bounds how far the skin mean may wander from where it was learnt.
 
-Speed: the whole decision is folded into one 32x32x32 lookup table over
-quantised BGR, applied with ``cv2.calcBackProject`` straight on the camera
-frame (no colour conversion per frame); the table is rebuilt only when the
-model has moved.
+Speed: the whole decision is folded into one 64x64x64 lookup table over
+quantised B, G, R, applied with ``cv2.calcBackProject`` straight on the
+camera frame (no per-pixel arithmetic in Python); the table is rebuilt only
+when the model has moved noticeably.
 """
 
 from __future__ import annotations
@@ -28,63 +31,79 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-# quantisation of the BGR lookup table (levels per channel)
-LUT_LEVELS = 32
+#: quantisation of the BGR lookup table (levels per channel)
+LUT_LEVELS = 64
 _STEP = 256 // LUT_LEVELS
+#: resolution of the background chromaticity histogram over r, g in [0, 1]
+BG_LEVELS = 64
 
 
-def _bgr_bin_centres() -> np.ndarray:
-    """(LUT_LEVELS**3, 3) uint8 BGR colours at the centres of the lookup-table bins (b-major)."""
-    c = (np.arange(LUT_LEVELS) * _STEP + _STEP // 2).astype(np.uint8)
-    b, g, r = np.meshgrid(c, c, c, indexing="ij")
-    return np.stack([b.ravel(), g.ravel(), r.ravel()], axis=1)
+def _bin_centres() -> np.ndarray:
+    """(LUT_LEVELS**3, 3) float B, G, R at the centres of the lookup-table bins (B-major)."""
+    c = np.arange(LUT_LEVELS) * _STEP + _STEP / 2.0
+    B, G, R = np.meshgrid(c, c, c, indexing="ij")
+    return np.stack([B.ravel(), G.ravel(), R.ravel()], axis=1)
 
 
-_BIN_BGR = _bgr_bin_centres()
-_BIN_YCRCB = cv2.cvtColor(_BIN_BGR.reshape(-1, 1, 3), cv2.COLOR_BGR2YCrCb).reshape(-1, 3).astype(np.float64)
+def rg_chromaticity(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) BGR (any numeric type) -> ((n, 2) float (r, g), (n,) intensity sum R+G+B)."""
+    bgr = np.asarray(bgr, dtype=np.float64).reshape(-1, 3)
+    total = bgr.sum(axis=1)
+    safe = np.maximum(total, 1.0)
+    return np.stack([bgr[:, 2] / safe, bgr[:, 1] / safe], axis=1), total
 
-# A generic skin prior in (Cr, Cb): centre and spread of the skin locus reported
-# for many ethnicities (Chai & Ngan 1999: Cr 133..173, Cb 77..127); the model
-# narrows onto the actual hand once it adapts.
-PRIOR_MEAN = np.array([150.0, 112.0])
-PRIOR_COV = np.diag([9.0**2, 8.0**2])
-# skin is never grey: minimum distance of (Cr, Cb) from the neutral point (128, 128)
-MIN_SATURATION = 10.0
+
+_BIN_BGR = _bin_centres()
+_BIN_RG, _BIN_SUM = rg_chromaticity(_BIN_BGR)
+_BIN_SAT = np.hypot(_BIN_RG[:, 0] - 1 / 3, _BIN_RG[:, 1] - 1 / 3)
+_BIN_BG_CELL = (np.clip((_BIN_RG[:, 0] * BG_LEVELS).astype(int), 0, BG_LEVELS - 1) * BG_LEVELS
+                + np.clip((_BIN_RG[:, 1] * BG_LEVELS).astype(int), 0, BG_LEVELS - 1))
+
+#: A generic skin prior in (r, g): the skin locus of many skin tones under
+#: indoor light (r about 0.38..0.52, g about 0.28..0.35); wide on purpose, the
+#: model narrows onto the actual hand once it adapts.
+PRIOR_MEAN = np.array([0.44, 0.31])
+PRIOR_COV = np.diag([0.035**2, 0.018**2])
+#: skin is never grey: minimum distance of (r, g) from the neutral point (1/3, 1/3)
+MIN_SATURATION = 0.04
 
 
 def to_chroma(bgr_pixels: np.ndarray) -> np.ndarray:
-    """BGR uint8 pixels (n, 3) -> (n, 2) float (Cr, Cb)."""
-    px = np.ascontiguousarray(bgr_pixels, dtype=np.uint8).reshape(-1, 1, 3)
-    ycc = cv2.cvtColor(px, cv2.COLOR_BGR2YCrCb).reshape(-1, 3)
-    return ycc[:, 1:3].astype(np.float64)
+    """BGR pixels (n, 3) -> (n, 2) float normalised (r, g)."""
+    return rg_chromaticity(bgr_pixels)[0]
 
 
 @dataclass
 class AdaptiveSkinModel:
-    """Gaussian skin model in (Cr, Cb) with a background chroma histogram, both adapted online.
+    """Gaussian skin model in normalised (r, g) with a background histogram, both adapted online.
 
     Attributes:
-        mean: (2,) skin chroma mean (Cr, Cb), 0..255 units.
-        cov: (2, 2) skin chroma covariance.
+        mean: (2,) skin chromaticity mean (r, g).
+        cov: (2, 2) skin chromaticity covariance.
         max_mahalanobis: skin if the Mahalanobis distance to ``mean`` is at most this.
         min_std, max_std: limits of the skin Gaussian's spread per axis, so adaptation
             can neither collapse onto a few pixels nor swallow the background.
         learning_rate: weight of a new hand observation in :meth:`adapt` (exponential forgetting).
-        luma_range: pixels with Y outside [lo, hi] are never skin (no reliable chroma).
-        background_hist: (32, 32) chroma histogram of non-hand pixels (probability), or None.
+        intensity_range: pixels whose R+G+B is outside [lo, hi] are never skin (no reliable chromaticity).
+        background_hist: (64, 64) (r, g) histogram of non-hand pixels (probability), or None.
         background_weight: prior ratio P(background)/P(skin) in the Bayes decision.
+        anchor: chroma mean the model was bootstrapped to (set by the tracker), or None;
+            adaptation keeps ``mean`` within ``max_drift`` (r, g units) of it, so a track that
+            slips onto a skin-like object cannot drag the model away from the person's skin.
     """
 
     mean: np.ndarray = field(default_factory=lambda: PRIOR_MEAN.copy())
     cov: np.ndarray = field(default_factory=lambda: PRIOR_COV.copy())
-    max_mahalanobis: float = 3.0
-    min_std: float = 3.0
-    max_std: float = 18.0
+    max_mahalanobis: float = 3.5
+    min_std: float = 0.005
+    max_std: float = 0.05
     learning_rate: float = 0.15
-    luma_range: tuple[int, int] = (35, 245)
+    intensity_range: tuple[int, int] = (90, 720)
     background_hist: np.ndarray | None = None
     background_weight: float = 1.0
     background_learning_rate: float = 0.2
+    anchor: np.ndarray | None = None
+    max_drift: float = 0.025
     _lut: np.ndarray | None = field(default=None, repr=False)
     _lut_mean: np.ndarray | None = field(default=None, repr=False)
     _lut_cov: np.ndarray | None = field(default=None, repr=False)
@@ -114,11 +133,11 @@ class AdaptiveSkinModel:
         inv = np.linalg.inv(self.cov)
         return np.einsum("ni,ij,nj->n", d, inv, d)
 
-    def adapt(self, bgr_pixels: np.ndarray, min_pixels: int = 20) -> bool:
+    def adapt(self, bgr_pixels: np.ndarray, min_pixels: int = 20, rate: float | None = None) -> bool:
         """Blend the chroma statistics of the tracked hand's pixels into the model.
 
         ``mean <- (1-a) mean + a mean_obs``, ``cov <- (1-a) cov + a cov_obs`` with
-        ``a = learning_rate``; outliers (beyond 2x the skin gate) are left out first,
+        ``a = learning_rate`` (or ``rate``); outliers (beyond 2x the skin gate) are left out first,
         so background pixels inside the hand's blob do not drag the model away.
         Returns False (no change) when fewer than ``min_pixels`` pixels qualify.
         """
@@ -129,25 +148,29 @@ class AdaptiveSkinModel:
         chroma = chroma[keep]
         if chroma.shape[0] < min_pixels:
             return False
-        a = self.learning_rate
+        a = self.learning_rate if rate is None else float(rate)
         m_obs = chroma.mean(axis=0)
         c_obs = np.cov(chroma, rowvar=False)
-        self.mean = (1 - a) * self.mean + a * m_obs
+        mean = (1 - a) * self.mean + a * m_obs
+        if self.anchor is not None:
+            off = mean - self.anchor
+            n = float(np.linalg.norm(off))
+            if n > self.max_drift:
+                mean = self.anchor + off * (self.max_drift / n)
+        self.mean = mean
         self.cov = self._clamped((1 - a) * self.cov + a * c_obs)
         return True
 
     def adapt_background(self, bgr_image: np.ndarray, exclude_mask: np.ndarray | None = None, stride: int = 2) -> None:
-        """Blend the chroma histogram of the pixels outside ``exclude_mask`` (the hand) into the background model."""
-        img = bgr_image[::stride, ::stride]
-        ycc = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2YCrCb)
-        mask = None
+        """Blend the (r, g) histogram of the pixels outside ``exclude_mask`` (the hand) into the background model."""
+        img = bgr_image[::stride, ::stride].reshape(-1, 3)
         if exclude_mask is not None:
-            mask = np.where(exclude_mask[::stride, ::stride] > 0, 0, 255).astype(np.uint8)
-        h = cv2.calcHist([ycc], [1, 2], mask, [LUT_LEVELS, LUT_LEVELS], [0, 256, 0, 256]).astype(np.float64)
-        total = h.sum()
-        if total <= 0:
+            img = img[exclude_mask[::stride, ::stride].reshape(-1) == 0]
+        if len(img) == 0:
             return
-        h /= total
+        rg, _ = rg_chromaticity(img)
+        h, _, _ = np.histogram2d(rg[:, 0], rg[:, 1], bins=BG_LEVELS, range=[[0, 1], [0, 1]])
+        h /= h.sum()
         if self.background_hist is None:
             self.background_hist = h
         else:
@@ -158,12 +181,12 @@ class AdaptiveSkinModel:
     # -- decision -------------------------------------------------------------
 
     def lookup_table(self) -> np.ndarray:
-        """The skin decision as a (32, 32, 32) float32 table over quantised B, G, R (255 = skin), as a cv2.Mat."""
+        """The skin decision as a (64, 64, 64) float32 table over quantised B, G, R (255 = skin), as a cv2.Mat."""
         moved = (
             self._lut is None
             or self._bg_dirty
-            or not np.allclose(self._lut_mean, self.mean, atol=0.25)
-            or not np.allclose(self._lut_cov, self.cov, rtol=0.02, atol=0.5)
+            or np.any(np.abs(self._lut_mean - self.mean) > 0.15 * np.sqrt(np.diag(self.cov)))
+            or not np.allclose(self._lut_cov, self.cov, rtol=0.15)
         )
         if moved:
             self._lut = self._build_lut()
@@ -173,21 +196,23 @@ class AdaptiveSkinModel:
         return self._lut
 
     def _build_lut(self) -> np.ndarray:
-        y = _BIN_YCRCB[:, 0]
-        chroma = _BIN_YCRCB[:, 1:3]
-        d2 = self.mahalanobis2(chroma)
-        sat = np.hypot(chroma[:, 0] - 128.0, chroma[:, 1] - 128.0)
-        skin = (d2 <= self.max_mahalanobis**2) & (y >= self.luma_range[0]) & (y <= self.luma_range[1]) & (sat >= MIN_SATURATION)
+        lo, hi = self.intensity_range
+        usable = (_BIN_SUM >= lo) & (_BIN_SUM <= hi) & (_BIN_SAT >= MIN_SATURATION)
+        inv = np.linalg.inv(self.cov)
+        dx = _BIN_RG[:, 0] - self.mean[0]
+        dy = _BIN_RG[:, 1] - self.mean[1]
+        d2 = inv[0, 0] * dx * dx + 2.0 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy
+        skin = usable & (d2 <= self.max_mahalanobis**2)
         if self.background_hist is not None:
             # two-class Bayes decision: skin density (Gaussian, per histogram cell) vs background histogram
-            cell = 256.0 / LUT_LEVELS
+            cell = 1.0 / BG_LEVELS
             det = np.linalg.det(self.cov)
-            p_skin = np.exp(-0.5 * d2) / (2 * np.pi * np.sqrt(det)) * cell * cell
-            idx = np.clip((chroma // cell).astype(int), 0, LUT_LEVELS - 1)
-            p_bg = self.background_hist[idx[:, 0], idx[:, 1]]
-            skin &= p_skin > self.background_weight * p_bg
+            cand = np.nonzero(skin)[0]
+            p_skin = np.exp(-0.5 * d2[cand]) / (2 * np.pi * np.sqrt(det)) * cell * cell
+            p_bg = self.background_hist.reshape(-1)[_BIN_BG_CELL[cand]]
+            skin[cand] = p_skin > self.background_weight * p_bg
         table = (skin.astype(np.float32) * 255.0).reshape(LUT_LEVELS, LUT_LEVELS, LUT_LEVELS)
-        # wrap_channels=False: a 3-D numpy array is otherwise taken as a 2-D Mat with 32 channels
+        # wrap_channels=False: a 3-D numpy array is otherwise taken as a 2-D Mat with 64 channels
         return cv2.Mat(np.ascontiguousarray(table), wrap_channels=False)
 
     def mask(self, bgr_image: np.ndarray) -> np.ndarray:
