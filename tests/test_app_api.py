@@ -489,3 +489,22 @@ def test_demo_prepares_store_from_simulated_sets(tmp_path, tabletop_small, workc
     assert all(store.annotations(s).labels for s in made["sequences"])
     assert store.model_info("tabletop-demo")["vocabulary"]["task"]
     assert any("model workcell-demo: trained on" in line for line in lines)
+
+
+def test_cli_recognize_records_rrd(tabletop_small, tmp_path):
+    """``actrec recognize --rrd`` goes through app.rerun_sink.record_run; the file passes ``rerun rrd verify``."""
+    from app.cli import main
+    from core.formats import load_package, read_annotations, read_result
+    from core.recognizer import recognizer_class
+
+    dataset, packages = tabletop_small
+    samples = [(load_package(p), read_annotations(dataset / "annotations" / f"{p.name}.json")) for p in packages]
+    model_path = tmp_path / "m.json"
+    recognizer_class("tabletop").fit(samples, camera="cam2").save(model_path)
+    out, rrd = tmp_path / "r.json", tmp_path / "r.rrd"
+    assert main(["recognize", str(packages[0]), "--model", str(model_path), "--camera", "cam1", "--out", str(out), "--rrd", str(rrd), "--param", "N=200"]) == 0
+    assert read_result(out).camera == "cam1"
+    verify = subprocess.run(["rerun", "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+    stats = subprocess.run(["rerun", "rrd", "stats", str(rrd)], capture_output=True, text=True).stdout
+    assert "Recording" in stats and "Blueprint" in stats
