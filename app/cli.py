@@ -22,12 +22,14 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
-def _load_labeled(data: Path, annotations: Path, scenario: str):
+def _load_labeled(data: Path, annotations: Path, scenario: str, include: Optional[list[str]] = None):
+    import fnmatch
+
     samples = []
     workdir = Path(tempfile.mkdtemp(prefix="actrec-train-"))
     for p in find_packages(data):
         pkg = open_package(p, workdir)
-        if pkg.scenario != scenario:
+        if pkg.scenario != scenario or (include and not any(fnmatch.fnmatch(pkg.id, pat) for pat in include)):
             continue
         ann_file = annotations / f"{pkg.id}.json"
         if ann_file.is_file():
@@ -38,7 +40,8 @@ def _load_labeled(data: Path, annotations: Path, scenario: str):
             continue
         samples.append((pkg, ann))
     if not samples:
-        raise CliError(f"no {scenario} package under {data} has ground truth in {annotations}")
+        only = f" among sequences matching {', '.join(include)}" if include else ""
+        raise CliError(f"no {scenario} package under {data} has ground truth in {annotations}{only}")
     return samples
 
 
@@ -57,7 +60,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from core.recognizer import recognizer_class
 
     cls = recognizer_class(args.scenario)
-    samples = _load_labeled(Path(args.data), Path(args.annotations), args.scenario)
+    samples = _load_labeled(Path(args.data), Path(args.annotations), args.scenario, args.include)
     try:
         model = cls.fit(samples, camera=args.camera)
     except ValueError as e:
@@ -207,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True)
     p.add_argument("--annotations", required=True)
     p.add_argument("--camera", default=None, help="tabletop: the camera to learn from")
+    p.add_argument("--include", action="append", metavar="PATTERN", help="train only on sequence ids matching this glob (repeatable), e.g. 'workcell-train-*'")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_train)
 
