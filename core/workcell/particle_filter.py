@@ -6,7 +6,8 @@ CONDENSATION step is
 
 - **select**: N - M particles drawn by weight (systematic resampling), M new
   particles spread uniformly over the other states (every state but the
-  currently most likely one) at an early phase, ``U(0, init_phase_max)``;
+  currently most likely one), starting their state: phase ``U(0, init_phase_max)``
+  (default 0, the beginning of the action, as the initial distribution Pi has it);
 - **predict**: the phase advances by ``(1 + phase_noise * xi) / L_q`` per
   frame (``L_q`` the state's mean training duration in frames); the
   transition to the next state of the cycle is non-stationary, its
@@ -34,11 +35,11 @@ class ParticleParams:
 
     N: int = 500
     M: int = 100
-    phase_noise: float = 0.6
+    phase_noise: float = 0.3
     advance_centre: float = 0.9
     advance_width: float = 0.04
     advance_max: float = 0.35
-    init_phase_max: float = 0.3
+    init_phase_max: float = 0.0
 
     def __post_init__(self) -> None:
         if int(self.N) < 2:

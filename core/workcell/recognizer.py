@@ -56,9 +56,13 @@ class WorkcellParams:
     references (-20 % .. +20 %); ``known_quantile``: share of the training's
     known motion the Mahalanobis classifier must accept (sets its margin);
     ``known_distance``: the distance it tests, ``current`` (the wrist now) or
-    ``window_min`` (the window minimum, like the working-action features); ``weight_floor``:
-    added to every observation probability so no state dies out entirely;
-    ``confirm_frames``/``min_segment_frames``: segment extraction;
+    ``window_min`` (the window minimum, like the working-action features);
+    ``weight_floor``: added to every observation probability so no state
+    dies out entirely; ``min_discriminant``: particles of a state whose class
+    discriminant is below it skip the LDT matching (their weight could not
+    exceed it anyway); ``horn_squarings``: accuracy of the batched Horn
+    eigenvector; ``backdate``: date segment begins back by the particles'
+    phase instead of the first frame their class led; ``confirm_frames``/``min_segment_frames``: segment extraction;
     ``seed``: the particle filter's random generator.
     """
 
@@ -66,22 +70,24 @@ class WorkcellParams:
     eps: float = 0.5
     scale_floor: float = 0.01
     match_power: float = 1.0
-    phase_bins: int = 32
+    phase_bins: int = 24
     time_scales: tuple[float, ...] = DEFAULT_TIME_SCALES
     known_quantile: float = 0.99
     known_distance: str = "current"
     weight_floor: float = 1e-4
+    min_discriminant: float = 0.01
+    horn_squarings: int = 5
     ridge: float = 1e-6
     confirm_frames: int = 2
     min_segment_frames: int = 3
     seed: int = 0
     N: int = 500
     M: int = 100
-    phase_noise: float = 0.6
+    phase_noise: float = 0.3
     advance_centre: float = 0.9
     advance_width: float = 0.04
     advance_max: float = 0.35
-    init_phase_max: float = 0.3
+    init_phase_max: float = 0.0
     measurement_std: float = 0.012
     accel_std: float = 4.0
     enter_unknown: float = 0.5
@@ -418,7 +424,7 @@ class WorkcellRecognizer(Recognizer):
         fps = float(package.meta.fps)
         limb = package.limb.joints
         W = cfg.W
-        bank = ReferenceBank(self.references_, W, cfg.phase_bins, cfg.time_scales, cfg.scale_floor, frame_ratio=fps / self.fps_)
+        bank = ReferenceBank(self.references_, W, cfg.phase_bins, cfg.time_scales, cfg.scale_floor, frame_ratio=fps / self.fps_, horn_squarings=cfg.horn_squarings)
         durations_frames = self.durations_s_ * fps
         pf = PhaseParticleFilter(self._next_state(), durations_frames, cfg.particle_params(), seed=cfg.seed)
         smoother = WristSmoother(1.0 / fps, cfg.kalman_params())
@@ -433,6 +439,7 @@ class WorkcellRecognizer(Recognizer):
         action_of_state = class_of_state - 1
         G = bank.G
         n_cells = bank.S * G
+        state_of_cell = np.repeat(np.arange(bank.S), G)
         buf: deque = deque(maxlen=W)
         best_match = [0.0]  # level-2 matching quality of the frame, set by the observation model
         T = package.meta.frame_count
@@ -447,17 +454,24 @@ class WorkcellRecognizer(Recognizer):
             if window is not None:
                 d_out = self.discriminants_one(window, sites)
                 d_state = d_out[class_of_state]
+                state_worth = d_state >= cfg.min_discriminant
 
                 def observation(state: np.ndarray, phase: np.ndarray) -> np.ndarray:
-                    # the occupied (state, phase bin) cells, without a sort
+                    # the occupied (state, phase bin) cells, without a sort; cells of a class whose
+                    # discriminant is negligible are not matched (their weight is below it anyway)
                     key = state * G + bank.phase_bin(phase)
                     occupied = np.zeros(n_cells, dtype=bool)
                     occupied[key] = True
+                    occupied &= state_worth[state_of_cell]
                     keys = np.flatnonzero(occupied)
-                    inverse = (np.cumsum(occupied) - 1)[key]
-                    sims = bank.match_cells(window, keys, cfg.eps)
-                    match = sims[inverse]
-                    best_match[0] = float(sims.max())
+                    lookup = np.zeros(n_cells + 1)
+                    if keys.size:
+                        sims = bank.match_cells(window, keys, cfg.eps)
+                        lookup[keys] = sims
+                        best_match[0] = float(sims.max())
+                    else:
+                        best_match[0] = 0.0
+                    match = lookup[key]
                     return (match**cfg.match_power if cfg.match_power != 1.0 else match) * d_state[state] + cfg.weight_floor
 
                 pf.step(observation)
