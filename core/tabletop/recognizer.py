@@ -69,6 +69,7 @@ class TrainParams:
     vicinity_max_scale: float = 4.0
     start_prior: bool = True
     start_prior_pseudocount: float = 0.0
+    start_prior_min_share: float = 0.4
     presence_symbol: bool = True
     n_codebook: int = 16
     frames_per_state: float = 3.0
@@ -448,7 +449,9 @@ class TabletopRecognizer(Recognizer):
         - Learned start prior (our addition, ``start_prior``): how often each
           model began a training segment that started the same way
           (``"enter"`` or ``"appear"``, Li et al. II-A's two start rules),
-          plus a pseudo-count; the same prior serves the segment's first
+          plus a pseudo-count; a primitive counts as never seen in a kind when
+          fewer than ``start_prior_min_share`` of its own training segments
+          started that way (a stray match); the same prior serves the segment's first
           frame and the later restarts (the M fresh particles per frame).
           (Drawing later restarts uniformly among the allowed models was
           tried: more insertions.)  Uniform without training counts.
@@ -459,7 +462,13 @@ class TabletopRecognizer(Recognizer):
         names = self.tables(obj_type).names
         counts = self.start_prior_.get(obj_type, {}).get(kind)
         if counts:
-            prior = np.array([counts.get(n, 0) + self.train_params_.start_prior_pseudocount for n in names], dtype=float)
+            raw = np.array([counts.get(n, 0) for n in names], dtype=float)
+            # a primitive whose training segments rarely started this way (a stray match) is not possible here
+            kinds = self.start_prior_.get(obj_type, {})
+            own_total = np.array([sum(c.get(n, 0) for c in kinds.values()) for n in names], dtype=float)
+            rare = (raw < self.train_params_.start_prior_min_share * own_total) & (np.array(names) != BACKGROUND)
+            raw[rare] = 0.0
+            prior = raw + self.train_params_.start_prior_pseudocount
             if prior.sum() <= 0:
                 prior = np.ones(len(names))
         else:
