@@ -7,7 +7,7 @@ async function loadSequences() {
   const body = $('sequences').querySelector('tbody');
   body.replaceChildren(...seqs.map((s) => el('tr', { dataset: { sequence: s.id } },
     el('td', {}, el('a', { href: `/label/${encodeURIComponent(s.id)}` }, s.id)),
-    el('td', {}, s.scenario), el('td', { class: 'num' }, s.frame_count), el('td', { class: 'num' }, s.fps),
+    el('td', {}, s.scenario), el('td', { class: 'num' }, s.frame_count), el('td', { class: 'num' }, +s.fps.toFixed(3)),
     el('td', {}, s.cameras.map((c) => c.id).join(', ')), el('td', { class: 'num' }, s.labels), el('td', { class: 'num' }, s.revision),
     el('td', {}, el('a', { class: 'button', href: `/label/${encodeURIComponent(s.id)}` }, 'label / run')))));
   $('no-sequences').classList.toggle('hidden', seqs.length > 0);
