@@ -138,7 +138,11 @@ def detect_workcell(pkg: SequencePackage, sources: dict[str, VideoSource], *,
     def frames(f: int) -> list[np.ndarray]:
         return [_read_frame(sources[i], i, f) for i in ids]
 
-    joints = track_limb(frames, cams, pkg.meta.frame_count, progress=progress)
+    sites = np.array(list(pkg.meta.sites.values()), dtype=float) if pkg.meta.sites else None
+    try:
+        joints = track_limb(frames, cams, pkg.meta.frame_count, sites=sites, progress=progress)
+    except ValueError as e:
+        raise FormatError(str(pkg.root), "video", f"3D limb tracking could not start: {e}") from None
     return LimbTable(joints)
 
 
