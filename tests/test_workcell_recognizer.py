@@ -151,3 +151,15 @@ def test_tracking_lost_longer_than_the_window_is_safety(trained, tmp_path):
     episodes = [(e.start_frame, e.end_frame) for tr in traces for e in tr.events if e.layer == "mode"]
     assert any(s <= 120 + W + 1 and e >= 149 for s, e in episodes)
     assert traces[-1].mode == "regular"
+
+
+def test_experiment_quick_writes_report(workcell_small, tmp_path):
+    from core.workcell.experiment import run_experiment
+
+    out, _ = workcell_small
+    report = run_experiment(tmp_path, seed=2, data=out, quick=True)
+    text = (tmp_path / "workcell.md").read_text()
+    assert "Table 1" in text and "paper" in text and "safety mode" in text
+    assert (tmp_path / "workcell_fig4.png").stat().st_size > 10_000
+    assert report["table"]["overall"]["total"] >= 6
+    assert report["disturbances"]["disturbances"], "the small dataset holds a disturbance"
