@@ -1,0 +1,194 @@
+"""The vision pipeline on short rendered packages: validation errors naming the camera, and detection accuracy.
+
+The packages are cut from the simulators' renders (first frames only) so the
+tests stay short; the full-length figures are in docs/results/vision.md.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from core.formats import FormatError, load_package, write_package
+from core.video import FrameWriter
+from core.vision.pipeline import detect_observations, detect_package, open_camera_videos
+
+N_TABLETOP = 75
+
+
+def _short_tabletop(root: Path, n: int = N_TABLETOP):
+    from core.sim import tabletop as tt
+    from core.sim.tabletop_render import render_frames, write_templates
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=True)
+    meta = sim.meta.model_copy(deep=True)
+    meta.frame_count = n
+    meta.objects = None
+    meta.hand = None
+    pkg = root / sim.id
+    truth_masks = {}
+    for cam in meta.cameras:
+        with FrameWriter(pkg / cam.video, meta.fps, cam.width, cam.height, quality=85) as w:
+            masks = []
+            for f, (frame, mask) in enumerate(render_frames(sim, cam.id, hand_mask=True)):
+                if f >= n:
+                    break
+                w.write(frame)
+                masks.append(mask)
+        truth_masks[cam.id] = masks
+    write_templates(pkg / "templates", sim.texture_seed)
+    write_package(pkg, meta)
+    return pkg, sim, truth_masks
+
+
+@pytest.fixture(scope="module")
+def short_tabletop(tmp_path_factory):
+    return _short_tabletop(tmp_path_factory.mktemp("vision_tabletop"))
+
+
+def _copy(pkg: Path, tmp: Path) -> Path:
+    dst = tmp / "copy"
+    shutil.copytree(pkg, dst)
+    return dst
+
+
+def _edit_meta(pkg: Path, fn) -> None:
+    meta = json.loads((pkg / "sequence.json").read_text())
+    fn(meta)
+    (pkg / "sequence.json").write_text(json.dumps(meta))
+
+
+def test_camera_without_video_is_named(short_tabletop, tmp_path):
+    pkg = _copy(short_tabletop[0], tmp_path)
+    _edit_meta(pkg, lambda m: m["cameras"][1].pop("video"))
+    with pytest.raises(FormatError, match="camera 'cam2' is listed without its video"):
+        open_camera_videos(load_package(pkg))
+
+
+def test_unreadable_video_is_named(short_tabletop, tmp_path):
+    pkg = _copy(short_tabletop[0], tmp_path)
+    (pkg / "cam3.avi").write_bytes(b"this is not a video")
+    with pytest.raises(FormatError, match="unreadable video of camera 'cam3'"):
+        open_camera_videos(load_package(pkg))
+
+
+def test_wrong_resolution_is_named(short_tabletop, tmp_path):
+    pkg = _copy(short_tabletop[0], tmp_path)
+    with FrameWriter(pkg / "cam1.avi", 15.0, 160, 120) as w:
+        for _ in range(N_TABLETOP):
+            w.write(np.zeros((120, 160, 3), np.uint8))
+    with pytest.raises(FormatError, match=r"camera 'cam1': the video is 160x120, sequence.json says 320x240"):
+        open_camera_videos(load_package(pkg))
+
+
+def test_wrong_frame_count_is_named(short_tabletop, tmp_path):
+    pkg = _copy(short_tabletop[0], tmp_path)
+    _edit_meta(pkg, lambda m: m.__setitem__("frame_count", N_TABLETOP + 5))
+    with pytest.raises(FormatError, match=rf"camera 'cam1': the video has {N_TABLETOP} frames, sequence.json says frame_count {N_TABLETOP + 5}"):
+        open_camera_videos(load_package(pkg))
+
+
+def test_missing_video_file_is_named(short_tabletop, tmp_path):
+    pkg = _copy(short_tabletop[0], tmp_path)
+    (pkg / "cam4.avi").unlink()
+    with pytest.raises(FormatError, match="cam4"):
+        open_camera_videos(load_package(pkg, check_videos=False))
+
+
+@pytest.fixture(scope="module")
+def detected_tabletop(short_tabletop, tmp_path_factory):
+    pkg_dir, sim, masks = short_tabletop
+    out = detect_package(pkg_dir, tmp_path_factory.mktemp("vision_detected"))
+    return out, load_package(out), sim, masks
+
+
+def _hand_figures(pkg, sim, masks):
+    """Median error (px) over visible+tracked frames, and the tracked share of the visible frames."""
+    errs, visible, tracked = [], 0, 0
+    yy, xx = np.ogrid[:240, :320]
+    for cam in pkg.meta.camera_ids:
+        xy = pkg.hand.for_camera(cam)
+        truth = sim.hand_uv_true[cam][:N_TABLETOP]
+        for f in range(N_TABLETOP):
+            u, v = truth[f]
+            if ((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (masks[cam][f] > 0)).sum() < 10:
+                continue  # the hand is hidden (by a held object) or out of view
+            visible += 1
+            if np.all(np.isfinite(xy[f])):
+                tracked += 1
+                errs.append(float(np.hypot(*(xy[f] - truth[f]))))
+    return float(np.median(errs)), tracked / max(visible, 1), visible
+
+
+def test_tabletop_detection_from_video(detected_tabletop):
+    """Hand and objects detected from the rendered MJPG video of a short sequence (regression level)."""
+    out, pkg, sim, masks = detected_tabletop
+    assert pkg.hand is not None and pkg.objects is not None
+    assert (out / "hand2d.csv").is_file() and (out / "objects.csv").is_file() and (out / "cam1.avi").exists()
+    median, kept, visible = _hand_figures(pkg, sim, masks)
+    assert visible > 200
+    # measured on this clip (docs/results/vision.md): the hand rests still for the first ~20 frames,
+    # acquisition needs motion, and the arm-end choice is sometimes wrong
+    assert kept >= 0.4
+    assert median < 12.0
+
+
+def _object_hits(pkg, sim, frame: int = 10) -> tuple[int, int]:
+    """Standing objects found within 5 px of where the simulator puts them, and how many stand there."""
+    found = total = 0
+    for cam in pkg.meta.camera_ids:
+        rows = pkg.objects.for_camera(cam)
+        ref = sim.objects.for_camera(cam)
+        for typ in sim.object_types:
+            sel = (ref.type == typ) & (ref.frame == frame)
+            if not sel.any():
+                continue
+            total += 1
+            mine = (rows.type == typ) & (rows.frame == frame)
+            if mine.any() and np.linalg.norm(rows.xywh[mine][0, :2] - ref.xywh[sel][0, :2]) <= 5.0:
+                found += 1
+    return found, total
+
+
+@pytest.mark.xfail(strict=True, reason="SIFT finds almost none of the 14-35 px objects of the 320x240 renders; docs/results/vision.md")
+def test_tabletop_objects_meet_target(detected_tabletop):
+    _, pkg, sim, _ = detected_tabletop
+    found, total = _object_hits(pkg, sim)
+    assert total >= 12 and found >= 0.95 * total
+
+
+@pytest.mark.xfail(strict=True, reason="below the brief's target on the simulator renders; figures in docs/results/vision.md")
+def test_tabletop_hand_meets_target(detected_tabletop):
+    _, pkg, sim, masks = detected_tabletop
+    median, kept, _ = _hand_figures(pkg, sim, masks)
+    assert median <= 3.0 and kept >= 0.98
+
+
+def test_detect_observations_keeps_the_package_objects_csv(short_tabletop, tmp_path):
+    """With the package's own objects.csv, only the hand is detected; objects stay as given."""
+    pkg_dir, sim, _ = short_tabletop
+    pkg = _copy(pkg_dir, tmp_path)
+    shutil.rmtree(pkg / "templates")
+    meta = load_package(pkg).meta
+    meta.objects = "objects.csv"
+    rows = sim.objects
+    keep = rows.frame < N_TABLETOP
+    from core.formats import ObjectTable
+
+    table = ObjectTable(rows.frame[keep], rows.camera[keep], rows.object[keep], rows.type[keep], rows.xywh[keep])
+    write_package(pkg, meta, objects=table)
+    det = detect_observations(load_package(pkg))
+    assert det.hand is not None
+    assert len(det.objects) == len(table)
+
+
+def test_tabletop_without_objects_or_templates_is_an_error(short_tabletop, tmp_path):
+    pkg = _copy(short_tabletop[0], tmp_path)
+    shutil.rmtree(pkg / "templates")
+    with pytest.raises(FormatError, match="templates"):
+        detect_observations(load_package(pkg))
