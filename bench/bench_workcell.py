@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.formats import load_package, read_annotations  # noqa: E402
 from core.sim.workcell import simulate_dataset  # noqa: E402
-from core.workcell.recognizer import WorkcellRecognizer  # noqa: E402
+from core.workcell.recognizer import WorkcellRecognizer, observation_probability, observation_probability_loop  # noqa: E402
 from core.workcell.reference import ReferenceBank  # noqa: E402
 
 
@@ -46,6 +46,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--loop-frames", type=int, default=15)
     ap.add_argument("--sequence", default=None, help="test sequence id (default: the first test sequence)")
+    ap.add_argument("--param", action="append", default=[], help="recogniser parameter NAME=VALUE, e.g. horn_squarings=7")
     args = ap.parse_args()
 
     data = Path(tempfile.mkdtemp(prefix="bench-workcell-"))
@@ -59,7 +60,7 @@ def main() -> int:
         pkg = load_package(data / i)
         return pkg, read_annotations(data / "annotations" / f"{i}.json", pkg.meta.frame_count)
 
-    model = WorkcellRecognizer.fit([sample(i) for i in ids["train"]])
+    model = WorkcellRecognizer.fit([sample(i) for i in ids["train"]], **dict(p.split("=", 1) for p in args.param))
     pkg, _ = sample(args.sequence or ids["test"][0])
     params = model.params
     print(f"workcell bench: sequence {pkg.id}, {pkg.meta.frame_count} frames, N={params.N}, M={params.M}, W={params.W}, "
@@ -80,30 +81,31 @@ def main() -> int:
 
     # 2. level-2 update: vectorised vs per-particle loop on the same recorded particle sets
     bank = ReferenceBank(model.references_, params.W, params.phase_bins, params.time_scales, params.scale_floor,
-                         frame_ratio=pkg.meta.fps / model.fps_)
+                         frame_ratio=pkg.meta.fps / model.fps_, horn_squarings=params.horn_squarings, horn_refine=params.horn_refine)
     frames = [tr for tr in traces if tr.window is not None][:: max(1, len(traces) // max(1, args.loop_frames))][: args.loop_frames]
-    G, n_cells = bank.G, bank.S * bank.G
+    class_of_state = model._class_of_state()
     t_vec = t_loop = 0.0
-    worst = 0.0
+    worst = mean_diff = 0.0
     for tr in frames:
         state, phase, window = tr.particles.state, tr.particles.phase, tr.window
+        d_state = np.array([tr.d_output[c] for c in model.class_names])[class_of_state]
         t0 = time.process_time()
         for _ in range(20):
-            key = state * G + bank.phase_bin(phase)
-            occupied = np.zeros(n_cells, dtype=bool)
-            occupied[key] = True
-            sims = bank.match_cells(window, np.flatnonzero(occupied), params.eps)
-            vec = sims[(np.cumsum(occupied) - 1)[key]]
+            vec, _ = observation_probability(bank, window, state, phase, d_state, params)
         t_vec += (time.process_time() - t0) / 20
         t0 = time.process_time()
-        loop = np.array([bank.match_loop(window, int(s), float(p), params.eps) for s, p in zip(state, phase)])
+        loop, _ = observation_probability_loop(bank, window, state, phase, d_state, params)
         t_loop += time.process_time() - t0
-        worst = max(worst, float(np.mean(np.abs(loop - vec) > 1e-9)))
+        differs = np.abs(loop - vec) > 1e-9
+        worst = max(worst, float(np.mean(differs)))
+        mean_diff += float(np.mean(differs)) / len(frames)
     n = len(frames)
     t_vec, t_loop = t_vec / n, t_loop / n
     loop_frame_s = frame_cpu_s - t_vec + t_loop
     print(f"level-2 update per frame: vectorised {t_vec * 1e3:.3f} ms, per-particle loop {t_loop * 1e3:.1f} ms -> ratio {t_loop / t_vec:.0f}x "
-          f"(over {n} frames; particles whose weight differs by a LDT step: at most {100 * worst:.1f} %, from the approximate Horn eigenvector)")
+          f"(over {n} frames)")
+    print(f"agreement: {100 * (1 - mean_diff):.1f} % of particle weights identical on average (worst frame {100 * (1 - worst):.1f} %); "
+          f"the rest differ by LDT steps where the batched Horn eigenvector (repeated squaring) and eigh pick different rotations")
     print(f"whole frame: vectorised {frame_cpu_s * 1e3:.3f} ms ({best_cpu:.0f} frames/s), with the loop {loop_frame_s * 1e3:.1f} ms "
           f"({1.0 / loop_frame_s:.1f} frames/s) -> ratio {loop_frame_s / frame_cpu_s:.0f}x")
     return 0

@@ -104,7 +104,7 @@ def _linear_maps() -> tuple[np.ndarray, np.ndarray]:
 HORN_N_OF_M, ROTATION_OF_QQ = _linear_maps()
 
 
-def horn_rotations_from_correlation(M: np.ndarray, bound: np.ndarray, squarings: int = 4) -> np.ndarray:
+def horn_rotations_from_correlation(M: np.ndarray, bound: np.ndarray, squarings: int = 4, refine_squarings: int = 0) -> np.ndarray:
     """Horn's rotations (K, 3, 3) from correlation matrices M = sum a_i b_i^T (K, 3, 3).
 
     ``bound`` (K,) must bound the eigenvalues of N in absolute value (e.g.
@@ -114,8 +114,11 @@ def horn_rotations_from_correlation(M: np.ndarray, bound: np.ndarray, squarings:
     ratio of the two largest eigenvalues to the power 2^squarings, and its
     largest-diagonal column is q.  Where the top eigenvalues (nearly)
     coincide the rotation is ill-determined anyway and any vector of that
-    eigenspace is about as good.  (Batched eigh costs ~1.5 us per 4x4
-    matrix; this a fraction of it.)
+    eigenspace is about as good; ``refine_squarings`` further squarings are
+    spent on just the pairs whose matrix is not yet rank one (purity
+    ``|P|_F^2 / tr(P)^2 < 1 - 1e-6``), which makes the result agree with an
+    exact eigendecomposition nearly always.  (Batched eigh costs ~1.5 us per
+    4x4 matrix; this a fraction of it.)
     """
     K = M.shape[0]
     b = bound + 1e-12
@@ -125,6 +128,18 @@ def horn_rotations_from_correlation(M: np.ndarray, bound: np.ndarray, squarings:
     P = P.reshape(K, 4, 4)
     for _ in range(squarings):
         P = np.matmul(P, P)
+    if refine_squarings > 0:
+        # ill-conditioned pairs (two top eigenvalues close) are not rank one yet: square those further
+        flat = P.reshape(K, 16)
+        tr = flat[:, ::5].sum(axis=1)
+        purity = np.sum(flat * flat, axis=1) / np.maximum(tr * tr, 1e-300)
+        hard = np.flatnonzero(purity < 1.0 - 1e-6)
+        if hard.size:
+            Q = P[hard]
+            for _ in range(refine_squarings):
+                Q = np.matmul(Q, Q)
+                Q /= np.trace(Q, axis1=1, axis2=2)[:, None, None] + 1e-300
+            P[hard] = Q
     col = np.argmax(P.reshape(K, 16)[:, ::5], axis=1)
     q = P[np.arange(K), :, col]
     qq = (q[:, :, None] * q[:, None, :]).reshape(K, 16)

@@ -60,8 +60,8 @@ class WorkcellParams:
     ``weight_floor``: added to every observation probability so no state
     dies out entirely; ``min_discriminant``: particles of a state whose class
     discriminant is below it skip the LDT matching (their weight could not
-    exceed it anyway); ``horn_squarings``: accuracy of the batched Horn
-    eigenvector; ``backdate``: date segment begins back by the particles'
+    exceed it anyway); ``horn_squarings``/``horn_refine``: accuracy of the
+    batched Horn eigenvector (all pairs / the ill-conditioned ones); ``backdate``: date segment begins back by the particles'
     phase instead of the first frame their class led; ``confirm_frames``/``min_segment_frames``: segment extraction;
     ``seed``: the particle filter's random generator.
     """
@@ -77,6 +77,7 @@ class WorkcellParams:
     weight_floor: float = 1e-4
     min_discriminant: float = 0.01
     horn_squarings: int = 5
+    horn_refine: int = 0
     ridge: float = 1e-6
     confirm_frames: int = 2
     min_segment_frames: int = 3
@@ -164,6 +165,50 @@ def _wrist(package: SequencePackage) -> np.ndarray:
     if package.limb is None:
         raise FormatError(str(package.root / "sequence.json"), "limb", f"sequence {package.id!r} has no limb3d observations to recognise")
     return package.limb.wrist
+
+
+def observation_probability(
+    bank: ReferenceBank, window: np.ndarray, state: np.ndarray, phase: np.ndarray, d_state: np.ndarray, cfg: WorkcellParams
+) -> tuple[np.ndarray, float]:
+    """p(o_t | s^(i)) for all particles (Hahn et al. Sec. 3.2, update step) and the best LDT match.
+
+    ``p = (best LDT similarity of the state's references at the particle's
+    phase) ** match_power * d~_output[class of the state] + weight_floor``.
+    Each occupied (state, phase bin) cell is matched once, found without a
+    sort; cells of a state whose class discriminant is below
+    ``min_discriminant`` are not matched (their weight cannot exceed it).
+    """
+    G = bank.G
+    n_cells = bank.S * G
+    key = state * G + bank.phase_bin(phase)
+    occupied = np.zeros(n_cells, dtype=bool)
+    occupied[key] = True
+    occupied &= np.repeat(d_state >= cfg.min_discriminant, G)
+    cells = np.flatnonzero(occupied)
+    lookup = np.zeros(n_cells)
+    best = 0.0
+    if cells.size:
+        sims = bank.match_cells(window, cells, cfg.eps)
+        lookup[cells] = sims
+        best = float(sims.max())
+    match = lookup[key]
+    if cfg.match_power != 1.0:
+        match = match**cfg.match_power
+    return match * d_state[state] + cfg.weight_floor, best
+
+
+def observation_probability_loop(
+    bank: ReferenceBank, window: np.ndarray, state: np.ndarray, phase: np.ndarray, d_state: np.ndarray, cfg: WorkcellParams
+) -> tuple[np.ndarray, float]:
+    """:func:`observation_probability` as a plain loop over particles and references (the benchmark's baseline)."""
+    obs = np.empty(len(state))
+    best = 0.0
+    for i, (s, ph) in enumerate(zip(state, phase)):
+        d = float(d_state[s])
+        m = bank.match_loop(window, int(s), float(ph), cfg.eps) if d >= cfg.min_discriminant else 0.0
+        best = max(best, m)
+        obs[i] = m**cfg.match_power * d + cfg.weight_floor
+    return obs, best
 
 
 class WorkcellRecognizer(Recognizer):
@@ -424,7 +469,7 @@ class WorkcellRecognizer(Recognizer):
         fps = float(package.meta.fps)
         limb = package.limb.joints
         W = cfg.W
-        bank = ReferenceBank(self.references_, W, cfg.phase_bins, cfg.time_scales, cfg.scale_floor, frame_ratio=fps / self.fps_, horn_squarings=cfg.horn_squarings)
+        bank = ReferenceBank(self.references_, W, cfg.phase_bins, cfg.time_scales, cfg.scale_floor, frame_ratio=fps / self.fps_, horn_squarings=cfg.horn_squarings, horn_refine=cfg.horn_refine)
         durations_frames = self.durations_s_ * fps
         pf = PhaseParticleFilter(self._next_state(), durations_frames, cfg.particle_params(), seed=cfg.seed)
         smoother = WristSmoother(1.0 / fps, cfg.kalman_params())
@@ -438,8 +483,6 @@ class WorkcellRecognizer(Recognizer):
         # action_names index of each state's class (transfer = 0, sites follow)
         action_of_state = class_of_state - 1
         G = bank.G
-        n_cells = bank.S * G
-        state_of_cell = np.repeat(np.arange(bank.S), G)
         buf: deque = deque(maxlen=W)
         best_match = [0.0]  # level-2 matching quality of the frame, set by the observation model
         T = package.meta.frame_count
@@ -454,25 +497,10 @@ class WorkcellRecognizer(Recognizer):
             if window is not None:
                 d_out = self.discriminants_one(window, sites)
                 d_state = d_out[class_of_state]
-                state_worth = d_state >= cfg.min_discriminant
 
                 def observation(state: np.ndarray, phase: np.ndarray) -> np.ndarray:
-                    # the occupied (state, phase bin) cells, without a sort; cells of a class whose
-                    # discriminant is negligible are not matched (their weight is below it anyway)
-                    key = state * G + bank.phase_bin(phase)
-                    occupied = np.zeros(n_cells, dtype=bool)
-                    occupied[key] = True
-                    occupied &= state_worth[state_of_cell]
-                    keys = np.flatnonzero(occupied)
-                    lookup = np.zeros(n_cells + 1)
-                    if keys.size:
-                        sims = bank.match_cells(window, keys, cfg.eps)
-                        lookup[keys] = sims
-                        best_match[0] = float(sims.max())
-                    else:
-                        best_match[0] = 0.0
-                    match = lookup[key]
-                    return (match**cfg.match_power if cfg.match_power != 1.0 else match) * d_state[state] + cfg.weight_floor
+                    obs, best_match[0] = observation_probability(bank, window, state, phase, d_state, cfg)
+                    return obs
 
                 pf.step(observation)
                 quality = best_match[0]

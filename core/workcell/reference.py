@@ -80,7 +80,8 @@ class ReferenceBank:
         time_scales: Sequence[float] = DEFAULT_TIME_SCALES,
         scale_floor: float = DEFAULT_SCALE_FLOOR,
         frame_ratio: float = 1.0,
-        horn_squarings: int = 4,
+        horn_squarings: int = 5,
+        horn_refine: int = 0,
     ):
         if phase_bins < 2:
             raise ValueError(f"phase_bins must be >= 2, got {phase_bins}")
@@ -92,6 +93,7 @@ class ReferenceBank:
         self.W = int(W)
         self.G = int(phase_bins)
         self.horn_squarings = int(horn_squarings)
+        self.horn_refine = int(horn_refine)
         self.time_scales = tuple(float(s) for s in time_scales)
         self.scale_floor = float(scale_floor)
         S = len(references)
@@ -142,7 +144,7 @@ class ReferenceBank:
         # Horn: M = sum_i a_i b_i^T with a = window, b = reference; computed as (B^T a)^T
         MT = (self._hatT[cells].reshape(K * 3, W) @ w_hat).reshape(K, 3, 3)
         bound = np.sqrt(w_sq.sum() * self._sum_sq[cells].reshape(K))
-        Rot = horn_rotations_from_correlation(np.swapaxes(MT, 1, 2), bound, self.horn_squarings)
+        Rot = horn_rotations_from_correlation(np.swapaxes(MT, 1, 2), bound, self.horn_squarings, self.horn_refine)
         RW = np.empty((K, 4, W))  # rotated window points as columns, then -|a_i|^2 / 2
         RW[:, :3] = (Rot.reshape(K * 3, 3) @ w_hat.T).reshape(K, 3, W)
         RW[:, 3] = -0.5 * w_sq
