@@ -45,7 +45,9 @@ def test_contour_points_lie_on_the_projected_cones(clip):
     depth = float(cam.depth(T[0]))
     first = uv[0, :8]
     axis_uv = cam.project(np.stack([T[0], T[1]]))
-    d = np.abs(np.cross(axis_uv[1] - axis_uv[0], first - axis_uv[0])) / np.linalg.norm(axis_uv[1] - axis_uv[0])
+    a = axis_uv[1] - axis_uv[0]
+    rel = first - axis_uv[0]
+    d = np.abs(a[0] * rel[:, 1] - a[1] * rel[:, 0]) / np.linalg.norm(a)
     assert np.all(np.abs(d - f * 0.04 / depth) < 4.0)
 
 

@@ -412,9 +412,22 @@ class HandTracker:
         S_inv = np.linalg.inv(S)
         gate_px = float(np.sqrt(self.cfg.gate_chi2 * np.max(np.linalg.eigvalsh(S))))
         gate_px = min(max(gate_px, self.cfg.min_gate_px), self.cfg.max_gate_px)
-        pts = self._hand_points(labels, blobs, pred)
+        # only blobs whose box comes within the largest gate can continue the track
+        reach = self.cfg.max_gate_px
+        near = [i for i, b in enumerate(blobs)
+                if b.bbox[0] - reach <= pred[0] <= b.bbox[0] + b.bbox[2] + reach
+                and b.bbox[1] - reach <= pred[1] <= b.bbox[1] + b.bbox[3] + reach]
+        near_pts = self._hand_points(labels, [blobs[i] for i in near], pred)
+        radii = self._palm_radii
+        pts: list[Optional[np.ndarray]] = [None] * len(blobs)
+        self._palm_radii = [0.0] * len(blobs)
+        for i, p, r in zip(near, near_pts, radii):
+            pts[i] = p
+            self._palm_radii[i] = r
         best_i, best_d2 = None, math.inf
         for i, (b, p) in enumerate(zip(blobs, pts)):
+            if p is None:
+                continue
             r = p - pred
             d2 = float(r @ S_inv @ r)
             dist = float(np.linalg.norm(r))

@@ -87,6 +87,7 @@ class AdaptiveSkinModel:
         intensity_range: pixels whose R+G+B is outside [lo, hi] are never skin (no reliable chromaticity).
         background_hist: (64, 64) (r, g) histogram of non-hand pixels (probability), or None.
         background_weight: prior ratio P(background)/P(skin) in the Bayes decision.
+        rebuild_interval: once anchored, the lookup table is rebuilt at most every this many frames.
         anchor: chroma mean the model was bootstrapped to (set by the tracker), or None;
             adaptation keeps ``mean`` within ``max_drift`` (r, g units) of it, so a track that
             slips onto a skin-like object cannot drag the model away from the person's skin.
@@ -108,6 +109,8 @@ class AdaptiveSkinModel:
     _lut_mean: np.ndarray | None = field(default=None, repr=False)
     _lut_cov: np.ndarray | None = field(default=None, repr=False)
     _bg_dirty: bool = field(default=True, repr=False)
+    _calls_since_build: int = field(default=0, repr=False)
+    rebuild_interval: int = 10
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, dtype=float).reshape(2)
@@ -182,6 +185,9 @@ class AdaptiveSkinModel:
 
     def lookup_table(self) -> np.ndarray:
         """The skin decision as a (64, 64, 64) float32 table over quantised B, G, R (255 = skin), as a cv2.Mat."""
+        self._calls_since_build += 1
+        if self._lut is not None and self.anchor is not None and self._calls_since_build < self.rebuild_interval:
+            return self._lut  # settled model: small moves wait for the next rebuild slot
         moved = (
             self._lut is None
             or self._bg_dirty
@@ -190,6 +196,7 @@ class AdaptiveSkinModel:
         )
         if moved:
             self._lut = self._build_lut()
+            self._calls_since_build = 0
             self._lut_mean = self.mean.copy()
             self._lut_cov = self.cov.copy()
             self._bg_dirty = False

@@ -1,0 +1,128 @@
+"""Vision front-end speed on simulator renders, decoding timed separately.
+
+    python bench/bench_vision.py [--frames 300] [--limb-frames 60]
+
+1. Hand detection + tracking (core.vision.hand_tracker) per camera frame at
+   320x240, on one core, over frames already decoded into memory; beside it
+   the baseline of MJPG decoding the same frames (what reading the video
+   costs) and the bare skin mask (lookup table + morphology + connected
+   components) the tracker is built on.  Target: >= 1,000 frames/s.
+2. SIFT object recognition per frame (for reference; no target).
+3. 3D limb pose fitting (core.vision.limb3d), both hypotheses, three
+   640x480 views per frame, frames in memory; beside it the decoding of the
+   three views.  Target: >= 14 frames/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+cv2.setNumThreads(1)  # per-core figures
+
+
+def _rate(n: int, seconds: float) -> float:
+    return n / seconds if seconds > 0 else float("inf")
+
+
+def bench_hand(frames_n: int) -> None:
+    from core.sim import tabletop as tt
+    from core.sim.tabletop_render import VIDEO_QUALITY, render_frames
+    from core.vision.hand_tracker import HandTracker
+    from core.vision.objects import SiftObjectRecognizer
+    from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs
+    from core.sim.tabletop_render import template_image
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=True)
+    encoded, frames = [], []
+    for f, fr in enumerate(render_frames(sim, "cam2")):
+        if f >= frames_n:
+            break
+        ok, enc = cv2.imencode(".jpg", fr, [cv2.IMWRITE_JPEG_QUALITY, VIDEO_QUALITY])
+        encoded.append(enc)
+    t0 = time.perf_counter()
+    for enc in encoded:
+        frames.append(cv2.imdecode(enc, cv2.IMREAD_COLOR))
+    t_decode = time.perf_counter() - t0
+    n = len(frames)
+
+    model = AdaptiveSkinModel()
+    model.lookup_table()
+    t0 = time.perf_counter()
+    for fr in frames:
+        find_blobs(clean_mask(model.mask(fr)), 23)
+    t_mask = time.perf_counter() - t0
+
+    best = None
+    for _ in range(3):
+        tracker = HandTracker(320, 240)
+        t0 = time.perf_counter()
+        for fr in frames:
+            tracker.step(fr)
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+
+    rec = SiftObjectRecognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
+    k = min(n, 30)
+    t0 = time.perf_counter()
+    for fr in frames[:k]:
+        rec.detect(fr)
+    t_sift = time.perf_counter() - t0
+
+    print(f"hand tracking, 320x240, {n} frames, 1 thread:")
+    print(f"  baseline  MJPG-quality JPEG decode      {_rate(n, t_decode):8.0f} frames/s")
+    print(f"  baseline  skin mask + morphology + CC   {_rate(n, t_mask):8.0f} frames/s")
+    print(f"  measured  HandTracker.step (best of 3)  {_rate(n, best):8.0f} frames/s   target >= 1000")
+    print(f"  reference SIFT objects (5 templates)    {_rate(k, t_sift):8.1f} frames/s")
+
+
+def bench_limb(frames_n: int) -> None:
+    from core.sim import workcell as wc
+    from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer
+    from core.vision import limb3d as L
+
+    sim = wc.simulate_sequence(5, "p3", "test", max(frames_n, 20), video=True)
+    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
+    encoded = []
+    for t in range(frames_n):
+        encoded.append([cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], 1.0), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]
+                        for r in rends])
+    t0 = time.perf_counter()
+    frames = [[cv2.imdecode(e, cv2.IMREAD_COLOR) for e in views] for views in encoded]
+    t_decode = time.perf_counter() - t0
+    T = sim.truth
+    model = L.LimbModel(float(np.linalg.norm(T[0, 1] - T[0, 0])), float(np.linalg.norm(T[0, 2] - T[0, 1])))
+    cfg = L.LimbFitConfig()
+    tracker = L.LimbTracker(sim.cameras, model, T[0], cfg)
+    tracker.fitter.learn_appearance(L.grey_views(frames[0], cfg.blur_sigma), T[0])
+    t0 = time.perf_counter()
+    for views in frames:
+        tracker.step(L.grey_views(views, cfg.blur_sigma))
+    t_fit = time.perf_counter() - t0
+    print(f"3D limb pose, 3 views 640x480, {frames_n} frames, 2 hypotheses, 1 thread:")
+    print(f"  baseline  JPEG decode of the 3 views    {_rate(frames_n, t_decode):8.1f} frames/s")
+    print(f"  measured  grey + fit + WTA per frame    {_rate(frames_n, t_fit):8.1f} frames/s   target >= 14")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--limb-frames", type=int, default=60)
+    args = ap.parse_args()
+    bench_hand(args.frames)
+    bench_limb(args.limb_frames)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
