@@ -157,3 +157,19 @@ def test_mahalanobis_known_classifier():
     assert np.mean(clf.d_known(d_work, site_dist) == 1.0) >= 0.985
     again = MahalanobisKnownClassifier.from_dict(clf.to_dict())
     np.testing.assert_allclose(again.d_known(d_work, site_dist), clf.d_known(d_work, site_dist))
+
+
+def test_mahalanobis_displacement_vectors_know_directions():
+    # known motion leaves site 0 along +x only: the same distance along +z is unknown
+    rng = np.random.default_rng(6)
+    n = 500
+    along = np.abs(rng.normal(0, 0.08, n))
+    disp0 = np.stack([along, rng.normal(0, 0.005, n), rng.normal(0, 0.005, n)], axis=1)
+    disp = np.stack([disp0, disp0 + [0.3, 0.0, 0.0]], axis=1)  # (n, 2 sites, 3)
+    d_work = np.tile([0.9, 0.1], (n, 1))
+    clf = MahalanobisKnownClassifier(quantile=0.99).fit(d_work, disp)
+    probe = np.array([[[0.15, 0.0, 0.0], [0.45, 0.0, 0.0]], [[0.0, 0.0, 0.15], [0.3, 0.0, 0.15]]])
+    known = clf.d_known(np.tile([0.9, 0.1], (2, 1)), probe)
+    assert known[0] > 0.9 and known[1] < 0.01
+    again = MahalanobisKnownClassifier.from_dict(clf.to_dict())
+    np.testing.assert_allclose(again.d_known(np.tile([0.9, 0.1], (2, 1)), probe), known)

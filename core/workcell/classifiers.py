@@ -163,8 +163,17 @@ class MahalanobisKnownClassifier:
         self.margin_ = 0.0
 
     def fit(self, d_work: np.ndarray, site_dist: np.ndarray) -> "MahalanobisKnownClassifier":
-        """``d_work`` (n, S) working-action outputs, ``site_dist`` (n, S) measured distances, known motion only."""
+        """``d_work`` (n, S) working-action outputs, ``site_dist`` (n, S) measured distances, known motion only.
+
+        ``site_dist`` may instead be (n, S, 3) displacement vectors (wrist minus
+        site): then each winner's statistics are a mean vector and a full
+        covariance matrix, and the test is the (two-sided) Mahalanobis
+        distance of the displacement -- the multivariate form, which also
+        knows in which directions known motion leaves a site.
+        """
         d_work = np.atleast_2d(d_work)
+        if np.ndim(site_dist) == 3:
+            return self._fit_vectors(d_work, np.asarray(site_dist, dtype=float))
         site_dist = np.atleast_2d(site_dist)
         if d_work.shape != site_dist.shape or d_work.shape[0] < 2:
             raise ValueError(f"Mahalanobis classifier needs >= 2 samples of matching shape, got {d_work.shape} and {site_dist.shape}")
@@ -183,8 +192,33 @@ class MahalanobisKnownClassifier:
         self.margin_ = max(0.0, float(np.quantile((r - self.mean_[winner]) / self.std_[winner], self.quantile)))
         return self
 
+    def _fit_vectors(self, d_work: np.ndarray, disp: np.ndarray) -> "MahalanobisKnownClassifier":
+        n, S, _ = disp.shape
+        winner = np.argmax(d_work, axis=1)
+        x = disp[np.arange(n), winner]
+        self.mean_ = np.zeros((S, 3))
+        self.std_ = np.ones(S)
+        self.icov_ = np.zeros((S, 3, 3))
+        reg = self.min_std**2 * np.eye(3)
+        for k in range(S):
+            xk = x[winner == k] if np.sum(winner == k) >= 4 else x
+            self.mean_[k] = xk.mean(axis=0)
+            self.icov_[k] = np.linalg.inv(np.cov(xk.T) + reg)
+        m = self.mahalanobis(d_work, disp)
+        self.margin_ = max(0.0, float(np.quantile(m, self.quantile)))
+        return self
+
+    @property
+    def vector(self) -> bool:
+        return self.mean_.ndim == 2
+
     def mahalanobis(self, d_work: np.ndarray, site_dist: np.ndarray) -> np.ndarray:
         d_work = np.atleast_2d(d_work)
+        if self.vector:
+            disp = np.asarray(site_dist, dtype=float).reshape(d_work.shape[0], -1, 3)
+            winner = np.argmax(d_work, axis=1)
+            dx = disp[np.arange(len(winner)), winner] - self.mean_[winner]
+            return np.sqrt(np.einsum("ni,nij,nj->n", dx, self.icov_[winner], dx))
         site_dist = np.atleast_2d(site_dist)
         winner = np.argmax(d_work, axis=1)
         r = site_dist[np.arange(len(winner)), winner]
@@ -196,7 +230,10 @@ class MahalanobisKnownClassifier:
         return np.exp(-0.5 * m * m)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"quantile": self.quantile, "min_std": self.min_std, "mean": self.mean_.tolist(), "std": self.std_.tolist(), "margin": self.margin_}
+        d = {"quantile": self.quantile, "min_std": self.min_std, "mean": self.mean_.tolist(), "std": self.std_.tolist(), "margin": self.margin_}
+        if self.vector:
+            d["icov"] = self.icov_.tolist()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "MahalanobisKnownClassifier":
@@ -204,6 +241,11 @@ class MahalanobisKnownClassifier:
         c.mean_ = np.asarray(d["mean"], dtype=float)
         c.std_ = np.asarray(d["std"], dtype=float)
         c.margin_ = float(d["margin"])
+        if "icov" in d:
+            c.icov_ = np.asarray(d["icov"], dtype=float)
+            if c.mean_.ndim != 2 or c.icov_.shape != (c.mean_.shape[0], 3, 3):
+                raise ValueError("Mahalanobis classifier: vector statistics need (S, 3) means and (S, 3, 3) inverse covariances")
+            return c
         if c.mean_.shape != c.std_.shape or c.mean_.ndim != 1 or np.any(c.std_ <= 0):
             raise ValueError("Mahalanobis classifier: mean and std must have one positive entry per site")
         return c

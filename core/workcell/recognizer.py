@@ -94,7 +94,7 @@ class WorkcellParams:
     enter_unknown: float = 0.5
     exit_unknown: float = 0.35
     match_floor: float = 0.0
-    enter_frames: int = 2
+    enter_frames: int = 1
     exit_frames: int = 3
     backdate: int = 0
 
@@ -103,8 +103,8 @@ class WorkcellParams:
             raise ValueError(f"window size W must be in 3..63 frames, got {self.W}")
         if not self.eps > 0:
             raise ValueError(f"LDT threshold eps must be positive, got {self.eps}")
-        if self.known_distance not in ("current", "window_min"):
-            raise ValueError(f"known_distance must be 'current' or 'window_min', got {self.known_distance!r}")
+        if self.known_distance not in ("current", "window_min", "displacement"):
+            raise ValueError(f"known_distance must be 'current', 'window_min' or 'displacement', got {self.known_distance!r}")
         if not self.time_scales or any(not s > 0 for s in self.time_scales):
             raise ValueError(f"time_scales must be positive factors, got {self.time_scales}")
         # the sub-parameter objects validate the rest
@@ -427,7 +427,10 @@ class WorkcellRecognizer(Recognizer):
         """The distances the Mahalanobis classifier tests, (n, S): of the current wrist, or the window minima."""
         if cfg.known_distance == "window_min":
             return window_min
-        return np.linalg.norm(windows[:, -1, None, :] - sites[None, :, :], axis=2)
+        disp = windows[:, -1, None, :] - sites[None, :, :]
+        if cfg.known_distance == "displacement":
+            return disp
+        return np.linalg.norm(disp, axis=2)
 
     def discriminants_one(self, window: np.ndarray, sites: np.ndarray) -> np.ndarray:
         """:meth:`discriminants` of a single window (W, 3), written for the per-frame path (same numbers)."""
@@ -444,8 +447,13 @@ class WorkcellRecognizer(Recognizer):
         d_work = self.work_clf_.predict_one(sd)
         k = int(np.argmax(d_work))
         known = self.known_clf_
-        r = float(np.sqrt(np.sum((window[-1] - sites[k]) ** 2))) if self.params.known_distance == "current" else sd[k]
-        m = max(0.0, (r - known.mean_[k]) / known.std_[k] - known.margin_)
+        mode = self.params.known_distance
+        if mode == "displacement":
+            dx = window[-1] - sites[k] - known.mean_[k]
+            m = max(0.0, float(np.sqrt(dx @ known.icov_[k] @ dx)) - known.margin_)
+        else:
+            r = float(np.sqrt(np.sum((window[-1] - sites[k]) ** 2))) if mode == "current" else sd[k]
+            m = max(0.0, (r - known.mean_[k]) / known.std_[k] - known.margin_)
         d_known = math.exp(-0.5 * m * m)
         out = np.empty(2 + len(d_work))
         out[0] = 1.0 - d_known
