@@ -82,6 +82,7 @@ class TrainParams:
     background_states: int = 1
     min_background_frames: int = 3
     exit_frames: int = 3
+    calibrate_detection: bool = True
     task_smoothing: float = 0.05
     task_threshold_fraction: float = 0.5
     task_threshold_quantile: float = 0.1
@@ -117,7 +118,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "top_down": False,
     "seed": 0,
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
-    "detection": "peak",  # "peak": at the highest Pend of the segment; "first": at the first crossing (the paper's literal rule)
+    "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing
     "nms_frames": 8,
 }
 
@@ -304,6 +305,7 @@ class TabletopRecognizer(Recognizer):
         self.info_ = dict(info or {})
         self.axis_scale_ = {k: (float(v[0]), float(v[1])) for k, v in (axis_scale or {}).items()}
         self.start_prior_ = {t: {k: dict(c) for k, c in kinds.items()} for t, kinds in (start_prior or {}).items()}
+        self.detection_rule_: dict[str, str] = {}
         for t, names in self.object_primitives_.items():
             for n in names:
                 if n not in hmms.models_:
@@ -344,8 +346,10 @@ class TabletopRecognizer(Recognizer):
         for name, segs in sequences.items():
             lengths = [len(x) for x, _ in segs]
             want = int(np.clip(round(float(np.median(lengths)) / tp.frames_per_state), tp.min_states, tp.max_states))
-            # a strict left-right model needs at least one frame per state: fit the shortest example
-            n_states[name] = max(1, min(want, min(lengths) + (tp.max_jump - 1) * (min(lengths) - 1)))
+            # a strict left-right model needs one frame per state: fit the shorter examples (the rare
+            # shortest ones below the 25% quantile are skipped by Baum-Welch rather than shrink the model)
+            short = int(np.floor(np.quantile(lengths, 0.25)))
+            n_states[name] = max(1, min(want, short + (tp.max_jump - 1) * (short - 1)))
         background = tp.background and len(data.background) > 0
         if background:
             sequences[BACKGROUND] = data.background
@@ -374,7 +378,34 @@ class TabletopRecognizer(Recognizer):
             "em_iterations": report.n_iter,
             "em_log_likelihood": report.log_likelihood[-1] if report.log_likelihood else None,
         }
-        return cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
+        rec = cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
+        if tp.calibrate_detection:
+            rec.detection_rule_ = rec._calibrate_detection(samples, camera)
+            rec.info_["detection_rule"] = dict(rec.detection_rule_)
+        return rec
+
+    def _calibrate_detection(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> dict[str, str]:
+        """Per primitive, the detection rule ("first" crossing or segment "peak") with the lower PER on the training view.
+
+        A short model (a put) completes as soon as it starts and its Pend
+        keeps rising while the hand withdraws: its first crossing is the
+        better time stamp; a long one (a pour) crosses early while its
+        particles race ahead and peaks at its true end.
+        """
+        from ..evaluation import primitive_name, score_primitives
+
+        per_rule = {}
+        for rule in ("first", "peak"):
+            pairs = [(self.recognize(pkg, camera, detection=rule, seed=self.train_params_.seed), ann) for pkg, ann in samples]
+            per_rule[rule] = score_primitives(pairs)["per_primitive"]
+        out = {}
+        for names in self.object_primitives_.values():
+            for name in names:
+                key = primitive_name(*split_symbol(name))
+                errs = {r: per_rule[r].get(key, {}) for r in per_rule}
+                cost = {r: e.get("substitution", 0) + e.get("insertion", 0) + e.get("deletion", 0) for r, e in errs.items()}
+                out[name] = "peak" if cost["peak"] < cost["first"] else "first"
+        return out
 
     def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
         """Replace the task layer by one learned from these primitive sequences (task -> list of symbol lists)."""
@@ -395,6 +426,7 @@ class TabletopRecognizer(Recognizer):
             "tasks": None if self.tasks_ is None else self.tasks_.to_dict(),
             "axis_scale": {k: list(v) for k, v in self.axis_scale_.items()},
             "start_prior": self.start_prior_,
+            "detection_rule": self.detection_rule_,
             "info": self.info_,
         }
 
@@ -410,8 +442,13 @@ class TabletopRecognizer(Recognizer):
         tp = TrainParams.from_params(data["train_params"])
         hmms = TiedMixtureHMMSet.from_dict(data["hmms"])
         tasks = TaskLayer.from_dict(data["tasks"]) if data.get("tasks") else None
-        return cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"),
-                   {k: tuple(v) for k, v in dict(data.get("axis_scale") or {}).items()}, data.get("start_prior"))
+        rec = cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"),
+                  {k: tuple(v) for k, v in dict(data.get("axis_scale") or {}).items()}, data.get("start_prior"))
+        rule = dict(data.get("detection_rule") or {})
+        if any(v not in ("first", "peak") for v in rule.values()):
+            raise ValueError("detection_rule values must be 'first' or 'peak'")
+        rec.detection_rule_ = rule
+        return rec
 
     # -- recognition ------------------------------------------------------------
 
@@ -508,8 +545,12 @@ class TabletopRecognizer(Recognizer):
         pending: dict[int, list[Event]] = {}  # frame at which they become final -> events
         detected: list[str] = []
         mode = str(p["detection"])
-        if mode not in ("peak", "first"):
-            raise ValueError(f"detection must be 'peak' or 'first', got {mode!r}")
+        if mode not in ("auto", "peak", "first"):
+            raise ValueError(f"detection must be 'auto', 'peak' or 'first', got {mode!r}")
+
+        def rule_of(name: str) -> str:
+            return self.detection_rule_.get(name, "peak") if mode == "auto" else mode
+
         nms = int(p["nms_frames"])
         exit_lag = self.train_params_.exit_frames
         for t in range(T):
@@ -545,15 +586,16 @@ class TabletopRecognizer(Recognizer):
                         if not pf.tables.reports[k]:
                             continue
                         trace.pend[f"{obj}/{split_symbol(name)[0]}"] = float(pend[k])
-                        if pend[k] > fp.threshold and pend[k] > peaks[i].get(name, (0.0, -1))[0]:
-                            peaks[i][name] = (float(pend[k]), t)
-                        if pend[k] > best_v and name not in fired[i]:
+                        if rule_of(name) == "peak":
+                            if pend[k] > fp.threshold and pend[k] > peaks[i].get(name, (0.0, -1))[0]:
+                                peaks[i][name] = (float(pend[k]), t)
+                        elif pend[k] > best_v and name not in fired[i]:
                             best_k, best_v = k, float(pend[k])
-                    if mode == "first" and best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
+                    if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
                         name = names[best_k]
                         fired[i].add(name)
                         pending.setdefault(t, []).append(self._event(name, t, best_v))
-                if mode == "peak" and segment_ends and peaks[i]:
+                if segment_ends and peaks[i]:
                     # the segment is known to have ended once the hand has been outside for exit_frames frames
                     final = min(T - 1, t + exit_lag)
                     pending.setdefault(final, []).extend(self._event(n, f, v) for n, (v, f) in self._suppress(peaks[i], nms, max_per_segment))
