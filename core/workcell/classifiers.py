@@ -41,6 +41,9 @@ def normalise_discriminant(d: np.ndarray) -> np.ndarray:
     uniform.  Works on (..., K) arrays.
     """
     d = np.clip(np.asarray(d, dtype=float), 0.0, 1.0)
+    if d.ndim == 1:  # the per-frame path: one vector
+        total = float(d.sum())
+        return d / total if total > 1e-12 else np.full(d.shape, 1.0 / d.shape[0])
     s = d.sum(axis=-1, keepdims=True)
     k = d.shape[-1]
     return np.where(s > 1e-12, d / np.where(s > 1e-12, s, 1.0), 1.0 / k)
