@@ -1,0 +1,122 @@
+"""Accuracy of the vision front end against the simulators' noise-free truth.
+
+    python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4]
+    python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth]
+
+``hand``: renders the tabletop sequence (frames pass through JPEG at the
+videos' quality, as the MJPG files do), tracks the hand per camera and
+reports, over the frames where the hand is visible (at least 10 pixels of
+the renderer's noise-free hand mask within 6 px of the true centre), the
+median and 90th-percentile error, the share of visible frames tracked
+within 8 px ("kept"), and the frames more than 20 px off (on another blob).
+
+``limb``: renders the workcell sequence's three views, tracks the limb from
+the coarse initialisation (or, with ``--from-truth``, from the true first
+pose, which isolates the tracker from the initialisation) and reports the
+RMSE of elbow, wrist and hand and the fitting rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import cv2
+import numpy as np
+
+
+def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
+    _, enc = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return cv2.imdecode(enc, cv2.IMREAD_COLOR)
+
+
+def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9) -> dict[str, dict[str, float]]:
+    from ..sim import tabletop as tt
+    from ..sim.tabletop_render import VIDEO_QUALITY, render_frames
+    from .hand_tracker import HandTracker
+
+    sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
+    out = {}
+    yy, xx = np.ogrid[:tt.IMAGE_HEIGHT, :tt.IMAGE_WIDTH]
+    for cam in sim.cameras:
+        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT)
+        truth = sim.hand_uv_true[cam]
+        errs, visible, kept, far = [], 0, 0, 0
+        for f, (frame, mask) in enumerate(render_frames(sim, cam, hand_mask=True)):
+            if f >= frames:
+                break
+            obs = tracker.step(_jpeg(frame, VIDEO_QUALITY))
+            u, v = truth[f]
+            if not (np.isfinite(u) and ((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum() >= 10):
+                continue
+            visible += 1
+            if obs.xy is not None:
+                e = float(np.hypot(obs.xy[0] - u, obs.xy[1] - v))
+                errs.append(e)
+                kept += e <= 8.0
+                far += e > 20.0
+        out[cam] = {"visible": visible, "median_px": float(np.median(errs)) if errs else float("nan"),
+                    "p90_px": float(np.percentile(errs, 90)) if errs else float("nan"),
+                    "kept": kept / max(visible, 1), "far_frames": far}
+    return out
+
+
+def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool = False) -> dict[str, float]:
+    from ..sim import workcell as wc
+    from ..sim.workcell_render import JPEG_QUALITY, CameraRenderer, lighting_gain
+    from . import limb3d as L
+
+    sim = wc.simulate_sequence(seed, person, "test", max(frames, 20), video=True)
+    gain = lighting_gain(frames, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
+    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
+    views = [[_jpeg(r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), JPEG_QUALITY) for r in rends] for t in range(frames)]
+    T = sim.truth[:frames]
+    t0 = time.perf_counter()
+    if from_truth:
+        cfg = L.LimbFitConfig()
+        model = L.LimbModel(float(np.linalg.norm(T[0, 1] - T[0, 0])), float(np.linalg.norm(T[0, 2] - T[0, 1])))
+        tracker = L.LimbTracker(sim.cameras, model, T[0], cfg)
+        tracker.fitter.learn_appearance(L.grey_views(views[0], cfg.blur_sigma), T[0])
+        est = np.stack([tracker.step(L.grey_views(v, cfg.blur_sigma)) for v in views])
+    else:
+        sites = np.array(list(sim.meta.sites.values()))
+        est = L.track_limb(lambda f: views[f], sim.cameras, frames, sites=sites)
+    dt = time.perf_counter() - t0
+    err = np.linalg.norm(est - T, axis=2)
+    rmse = np.sqrt(np.nanmean(err**2, axis=0))
+    return {"elbow_rmse_cm": 100 * rmse[0], "wrist_rmse_cm": 100 * rmse[1], "hand_rmse_cm": 100 * rmse[2],
+            "wrist_max_cm": 100 * float(np.nanmax(err[:, 1])), "frames_per_s": frames / dt,
+            "rig_distance_m": float(np.linalg.norm(wc.rig_centre(sim.cameras) - wc.workspace_centre()))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="vision accuracy against simulator truth")
+    sub = ap.add_subparsers(dest="what", required=True)
+    h = sub.add_parser("hand")
+    h.add_argument("person")
+    h.add_argument("task")
+    h.add_argument("repetition", type=int)
+    h.add_argument("--seed", type=int, default=4)
+    h.add_argument("--frames", type=int, default=10**9)
+    l = sub.add_parser("limb")
+    l.add_argument("person")
+    l.add_argument("--seed", type=int, default=5)
+    l.add_argument("--frames", type=int, default=80)
+    l.add_argument("--from-truth", action="store_true")
+    a = ap.parse_args(argv)
+    if a.what == "hand":
+        res = hand_accuracy(a.person, a.task, a.repetition, a.seed, a.frames)
+        for cam, r in res.items():
+            print(f"{cam}: visible {r['visible']}  median {r['median_px']:.2f} px  p90 {r['p90_px']:.2f} px  "
+                  f"kept {100 * r['kept']:.1f} %  >20 px {r['far_frames']}")
+        print(f"mean over cameras: median {np.mean([r['median_px'] for r in res.values()]):.2f} px, "
+              f"kept {100 * np.mean([r['kept'] for r in res.values()]):.1f} %")
+    else:
+        r = limb_accuracy(a.person, a.seed, a.frames, a.from_truth)
+        print("  ".join(f"{k} {v:.2f}" for k, v in r.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
