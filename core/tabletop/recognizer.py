@@ -70,6 +70,7 @@ class TrainParams:
     start_prior: bool = True
     start_prior_pseudocount: float = 0.0
     start_prior_min_share: float = 0.4
+    background_share: float = 0.0  # > 0: the background model's fixed share of the start prior
     presence_symbol: bool = True
     n_codebook: int = 16
     frames_per_state: float = 3.0
@@ -508,6 +509,11 @@ class TabletopRecognizer(Recognizer):
             prior = raw + self.train_params_.start_prior_pseudocount
             if prior.sum() <= 0:
                 prior = np.ones(len(names))
+            share = self.train_params_.background_share
+            is_bg = np.array(names) == BACKGROUND
+            if share > 0 and is_bg.any() and prior[~is_bg].sum() > 0:
+                # how often the hand passed an object in the training layouts says little about other layouts
+                prior = np.where(is_bg, share, (1.0 - share) * prior / prior[~is_bg].sum())
         else:
             prior = np.ones(len(names))
         if top_down and self.tasks_ is not None:

@@ -228,9 +228,8 @@ class ParticleFilter:
     def predict(self) -> None:
         """Predict step (Li et al. II-B, Fig. 1b): transitions, primitive restarts, theta random walk, e.
 
-        Vectorised without boolean indexing: every particle gets both a
-        continuing and a restarting proposal and ``np.where`` picks by its
-        terminal flag (cheaper than gathering the subsets).
+        Vectorised: every particle gets the continuing proposal, the
+        (few) restarting ones are then overwritten by index.
         """
         t = self.tables
         rng = self.rng
@@ -240,17 +239,20 @@ class ParticleFilter:
         # continuing: q_t ~ A[q_{t-1}] given the primitive goes on
         j = self.prim * S + self.state
         q_cont = _categorical(t.flat_cum_trans[j], rng.random(N))
-        # restarting (terminated or fresh): a new primitive from the prior, q from its Pi
+        # restarting (terminated or fresh, usually a small subset): a new primitive from the prior, q from its Pi
+        idx = np.flatnonzero(restart)
+        n_new = len(idx)
         cum = self.prior_cum if self.first_step else self.restart_cum
-        p_new = np.minimum(np.searchsorted(cum, rng.random(N), side="right"), t.n_models - 1)
-        q_new = _categorical(t.flat_cum_start[p_new], rng.random(N))
-        self.prim = np.where(restart, p_new, self.prim)
-        self.state = np.where(restart, q_new, q_cont)
+        p_new = np.minimum(np.searchsorted(cum, rng.random(n_new), side="right"), t.n_models - 1)
+        q_new = _categorical(t.flat_cum_start[p_new], rng.random(n_new))
+        self.state = q_cont
+        self.prim[idx] = p_new
+        self.state[idx] = q_new
         D = self.theta.shape[1]
         if self.params.scaling:
-            fresh = rng.uniform(self.params.theta_low, self.params.theta_high, size=(N, D))
-            walked = self.theta + rng.normal(0.0, self.params.sigma_theta, size=(N, D)) if self.params.sigma_theta > 0 else self.theta
-            self.theta = np.where(restart[:, None], fresh, _reflect(walked, self.params.theta_low, self.params.theta_high))
+            if self.params.sigma_theta > 0:
+                self.theta = _reflect(self.theta + rng.normal(0.0, self.params.sigma_theta, size=(N, D)), self.params.theta_low, self.params.theta_high)
+            self.theta[idx] = rng.uniform(self.params.theta_low, self.params.theta_high, size=(n_new, D))
         # the terminal flag of the new state
         self.term = rng.random(N) < t.flat_endprob[self.prim * S + self.state]
 
