@@ -308,6 +308,7 @@ class RunService:
             on_trace=on_trace,
             ground_truth=gt if gt.labels else None,
             keep_recorder=lambda rec: self._hold(run_id, rec),
+            label_colors=self.store.label_colors(pkg.scenario),
         )
         write_result(self.store.run_dir(run_id) / "result.json", result)
         job.message = f"{len(result.events)} events in {total} frames"

@@ -98,6 +98,7 @@ class Vocabulary(BaseModel):
     scenario: str
     source: Optional[str]
     layers: dict[str, list[dict[str, str]]]
+    colors: dict[str, str] = {}  # label name ("take cup") -> "#rrggbb", the same in the Rerun viewer
 
 
 class ModelInfo(BaseModel):

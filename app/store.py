@@ -605,6 +605,26 @@ class DataStore:
                 source = f"paper vocabulary ({doc.get('source', path.name)})"
         return {"scenario": scenario, "source": source, "layers": vocab}
 
+    def label_colors(self, scenario: str, repo_vocab_dir: Optional[Path] = None) -> dict[str, list[int]]:
+        """The colour of every label name of ``scenario`` (app.colors): paper vocabulary, then models' and the store's labels."""
+        from .colors import label_colors, names_of_layers
+
+        extra: list[str] = []
+        for name in self.model_names():
+            try:
+                info = self.model_info(name)
+            except NotFound:
+                continue
+            if info.get("scenario") == scenario:
+                extra += names_of_layers(info.get("vocabulary") or {})
+        for seq in self.sequence_ids():
+            try:
+                if self.package(seq).scenario == scenario:
+                    extra += names_of_layers(vocabulary_of(self.annotations(seq).labels))
+            except (FormatError, StoreError):
+                continue
+        return label_colors(scenario, extra, repo_vocab_dir)
+
 
 def _merge_vocab(into: dict, layers: dict) -> None:
     for layer, entries in layers.items():

@@ -83,9 +83,15 @@ export function showMessage(node, text, kind = 'error') {
   node.classList.remove('hidden');
 }
 
-// A stable colour per label name (matches the Rerun sink's palette order).
-const PALETTE = ['#1f77b4', '#ff7f0e', '#2ca02c', '#d62728', '#9467bd', '#8c564b', '#e377c2', '#7f7f7f', '#bcbd22', '#17becf'];
+// One colour per label name, the same as in the Rerun viewer: the server assigns distinct ones to the
+// scenario's vocabulary (GET /api/vocabulary/{scenario} -> colors); other names hash into the palette (app/colors.py).
+const PALETTE = ['#1f77b4', '#ff7f0e', '#2ca02c', '#d62728', '#9467bd', '#8c564b', '#e377c2', '#7f7f7f', '#bcbd22', '#17becf',
+  '#393b79', '#e7ba52', '#637939', '#ad494a', '#7b4173', '#3182bd', '#e6550d', '#31a354', '#843c39', '#a55194'];
+const assigned = new Map();
+export function setLabelColors(colors) { for (const [k, v] of Object.entries(colors || {})) assigned.set(k, v); }
 export function colorFor(name) {
+  const known = assigned.get(String(name));
+  if (known) return known;
   let h = 0;
   for (const ch of String(name)) h = (h * 131 + ch.codePointAt(0)) >>> 0;
   return PALETTE[h % PALETTE.length];

@@ -1,5 +1,5 @@
 // The labeling page: synchronised camera frames, keyboard-first segment labeling, runs and the Rerun viewer.
-import { api, get, el, showMessage, colorFor, ApiError } from '/static/api.js';
+import { api, get, el, showMessage, colorFor, setLabelColors, ApiError } from '/static/api.js';
 
 const $ = (id) => document.getElementById(id);
 const seqId = decodeURIComponent(location.pathname.split('/').filter(Boolean).pop());
@@ -480,6 +480,7 @@ async function init() {
   S.savedJson = snapshot();
   S.vocab = vocab.layers || {};
   S.vocabSource = vocab.source;
+  setLabelColors(vocab.colors);
   for (const l of S.labels) { // labels already used are offered too
     const list = (S.vocab[l.layer] = S.vocab[l.layer] || []);
     const entry = l.object ? { label: l.label, object: l.object } : { label: l.label };

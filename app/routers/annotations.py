@@ -109,4 +109,8 @@ def vocabulary(scenario: str, model: str | None = None, c=Depends(ctx)):
     """Labels to offer on the labeling page: the model's training labels, else the store's ground truth, else the paper's vocabulary."""
     if scenario not in ("tabletop", "workcell"):
         raise BadUpload(f"unknown scenario {scenario!r} (tabletop or workcell)", status=404)
-    return c.store.vocabulary(scenario, model, c.vocab_dir)
+    from ..colors import to_hex
+
+    out = c.store.vocabulary(scenario, model, c.vocab_dir)
+    out["colors"] = {name: to_hex(rgb) for name, rgb in c.store.label_colors(scenario, c.vocab_dir).items()}
+    return out
