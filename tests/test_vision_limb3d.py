@@ -1,4 +1,4 @@
-"""3D hand-forearm pose from the trinocular workcell renders (Hahn et al. 2), on a few frames."""
+"""3D hand-forearm pose from the trinocular workcell renders (Hahn et al. 2), on a short clip with a lighting step."""
 
 from __future__ import annotations
 
@@ -8,95 +8,147 @@ import pytest
 
 from core.vision import limb3d as L
 
-N = 16
+N = 48
+STEP_FRAME = 20  # a lamp dims by 20 % here (on top of the renderer's own drift)
+
+
+SEQUENCE = 240  # the background is learnt from frames spread over this much of the sequence, as the pipeline does
+
+
+def _renderer(sim, gains):
+    from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer
+
+    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
+
+    def frame(t):
+        views = []
+        for r in rends:
+            im = r.frame(sim.truth[t], sim.shoulder[t], float(gains[t]))
+            _, enc = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])  # as the MJPG video does
+            views.append(cv2.imdecode(enc, cv2.IMREAD_COLOR))
+        return views
+
+    return frame
 
 
 @pytest.fixture(scope="module")
 def clip():
     from core.sim import workcell as wc
-    from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer
+    from core.sim.workcell_render import lighting_gain
 
-    sim = wc.simulate_sequence(5, "p3", "test", 40, video=True)
-    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
-    frames = []
-    for t in range(N):
-        views = []
-        for r in rends:
-            im = r.frame(sim.truth[t], sim.shoulder[t], 1.0)
-            _, enc = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])  # as the MJPG video does
-            views.append(cv2.imdecode(enc, cv2.IMREAD_COLOR))
-        frames.append(views)
-    return sim, frames
+    sim = wc.simulate_sequence(5, "p3", "test", SEQUENCE, video=True)
+    gains = lighting_gain(SEQUENCE, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
+    gains = gains * np.where(np.arange(SEQUENCE) >= STEP_FRAME, 0.8, 1.0)
+    render = _renderer(sim, gains)
+    frames = [render(t) for t in range(N)]
+    cfg = L.LimbFitConfig(background_frames=16)
+    evidence = L.LimbEvidence.learn(lambda f: frames[f] if f < N else render(f), SEQUENCE, cfg)
+    return sim, frames, evidence, cfg
 
 
 def _model(truth):
     return L.LimbModel(float(np.linalg.norm(truth[1] - truth[0])), float(np.linalg.norm(truth[2] - truth[1])))
 
 
+def _rmse_cm(est, truth):
+    err = np.linalg.norm(est - truth, axis=2)
+    return 100 * np.sqrt(np.mean(err**2, axis=0)), 100 * err.max(axis=0)
+
+
 def test_contour_points_lie_on_the_projected_cones(clip):
-    sim, _ = clip
+    sim, *_ = clip
     T = sim.truth[0]
     cam = sim.cameras[0]
     uv, normal = L.contour_points(_model(T), T[None], cam, 4)
-    assert uv.shape == normal.shape == (1, len(L.DEFAULT_CONES) * 2 * 4, 2)
+    assert uv.shape == normal.shape == (1, len(L.DEFAULT_CONES) * 2 * 4 + 4, 2)
     assert np.allclose(np.linalg.norm(normal[0], axis=1), 1.0)
-    # each contour point is about one projected radius away from the projected axis
+    # the first cone's side points are about one projected radius away from the projected axis
     f = cam.K[0, 0]
     depth = float(cam.depth(T[0]))
-    first = uv[0, :8]
     axis_uv = cam.project(np.stack([T[0], T[1]]))
     a = axis_uv[1] - axis_uv[0]
-    rel = first - axis_uv[0]
+    rel = uv[0, :8] - axis_uv[0]
     d = np.abs(a[0] * rel[:, 1] - a[1] * rel[:, 0]) / np.linalg.norm(a)
     assert np.all(np.abs(d - f * 0.04 / depth) < 4.0)
+    # the finger tip (last point) lies beyond the hand centre, its normal pointing away from the elbow
+    tip_dir = uv[0, -1] - cam.project(T[2])
+    assert tip_dir @ normal[0, -1] > 0 and tip_dir @ (cam.project(T[2]) - cam.project(T[0])) > 0
+
+
+def test_limb_probability_separates_the_limb_and_ignores_the_lighting_step(clip):
+    """Inside the true model the limb probability is high, just outside low, before and after the 20 % step."""
+    sim, frames, evidence, _ = clip
+    fitter = L.LimbFitter(sim.cameras, _model(sim.truth[0]))
+    for t in (STEP_FRAME - 2, STEP_FRAME + 6):
+        ev = evidence.frame(frames[t])
+        for prob, cam in zip(ev.prob, sim.cameras):
+            inside = L._sample(prob, L.region_points(fitter.model, sim.truth[t][None], cam)[0], 0.0)
+            assert np.median(inside) > 0.9
+        assert fitter.score(ev, sim.truth[t]) > 0.75
+        # a pose 6 cm off separates clearly worse
+        assert fitter.score(ev, sim.truth[t] + np.array([0.06, 0.0, 0.0])) < fitter.score(ev, sim.truth[t]) - 0.2
+    after = [g for g in evidence.gains]
+    assert all(0.7 < g < 0.92 for g in after)  # the step is seen in the estimated gain, not in the probabilities
 
 
 def test_fit_converges_from_a_perturbed_pose(clip):
     """From 2 cm off per joint and axis the multi-view contour fit returns close to the truth."""
-    sim, frames = clip
+    sim, frames, evidence, cfg = clip
     T = sim.truth[0]
-    imgs = L.grey_views(frames[0], 1.0)
-    fitter = L.LimbFitter(sim.cameras, _model(T))
-    fitter.learn_appearance(imgs, T)
+    ev = evidence.frame(frames[0])
+    fitter = L.LimbFitter(sim.cameras, _model(T), cfg)
     errs = []
     for seed in range(3):
         start = T + np.random.default_rng(seed).normal(0, 0.02, (3, 3))
-        pose = fitter.fit(imgs, start, start)
+        pose = fitter.fit(ev, start, start)
         errs.append(np.linalg.norm(pose - T, axis=1))
-        assert fitter.score(imgs, pose) > 0.5 * fitter.score(imgs, T)
     errs = np.mean(errs, axis=0)
-    assert errs[1] < 0.025  # wrist
-    assert errs[0] < 0.035  # elbow
+    assert errs[1] < 0.015  # wrist
+    assert errs[0] < 0.02  # elbow
 
 
-def test_two_hypothesis_tracker_follows_the_limb(clip):
-    sim, frames = clip
+def test_two_hypothesis_tracker_follows_the_limb_through_the_lighting_step(clip):
+    sim, frames, evidence, cfg = clip
     T = sim.truth
-    tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0])
-    imgs0 = L.grey_views(frames[0], 1.0)
-    tracker.fitter.learn_appearance(imgs0, T[0])
-    wrist = []
-    for t in range(N):
-        pose = tracker.step(L.grey_views(frames[t], 1.0))
-        wrist.append(float(np.linalg.norm(pose[1] - T[t, 1])))
+    tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0], evidence, cfg)
+    est = np.stack([tracker.step(frames[t]) for t in range(N)])
+    rmse, worst = _rmse_cm(est, T[:N])
     assert tracker.winner in (0, 1)
-    assert np.median(wrist) < 0.03
-    assert max(wrist) < 0.15  # no divergence
+    assert rmse[1] <= 2.0 and rmse[0] <= 3.0
+    assert worst[1] < 5.0  # no divergence
+    assert tracker.redetections == 0
 
 
 def test_coarse_initialisation_finds_the_limb(clip):
-    sim, frames = clip
-    sites = np.array(list(sim.meta.sites.values()))
-    pose, model = L.initial_pose(lambda f: frames[f], sim.cameras, N, sites=sites)
+    sim, frames, evidence, cfg = clip
+    ev = evidence.frame(frames[0])
+    pose, model = L.initial_pose(ev.prob, sim.cameras, cfg)
+    pose = L.orient_coarse_pose(ev, sim.cameras, pose, cfg)
     err = np.linalg.norm(pose - sim.truth[0], axis=1)
-    assert err[0] < 0.12 and err[1] < 0.15  # coarse: elbow and wrist within a hand's length
-    assert 0.15 < model.forearm_length < 0.45
+    assert err[0] < 0.08 and err[1] < 0.12  # coarse (blob ends, a middle forearm/hand split): measured 4.7 / 10.2 cm
+    assert 0.18 < model.forearm_length < 0.40
 
 
-@pytest.mark.xfail(strict=True, reason="from the coarse initialisation the wrist is off by ~5-10 cm; docs/results/vision.md")
 def test_track_limb_meets_target(clip):
-    sim, frames = clip
-    sites = np.array(list(sim.meta.sites.values()))
-    est = L.track_limb(lambda f: frames[f], sim.cameras, N, sites=sites)
-    err = np.linalg.norm(est - sim.truth[:N], axis=2)
-    assert np.sqrt(np.mean(err[:, 1] ** 2)) <= 0.02 and np.sqrt(np.mean(err[:, 0] ** 2)) <= 0.03
+    """Full pipeline from the coarse initialisation: wrist <= 2 cm, elbow <= 3 cm RMSE (Hahn et al. targets)."""
+    sim, frames, evidence, cfg = clip
+    est = L.track_limb(lambda f: frames[f], sim.cameras, N, config=cfg, evidence=evidence)
+    rmse, worst = _rmse_cm(est, sim.truth[:N])
+    assert rmse[1] <= 2.0 and rmse[0] <= 3.0
+    assert worst[1] < 5.0
+
+
+def test_lost_track_is_re_detected(clip):
+    """Started 25 cm away from the limb, the tracker notices the bad separation and re-detects it."""
+    sim, frames, evidence, cfg = clip
+    T = sim.truth
+    tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0] + np.array([0.25, 0.0, 0.05]), evidence, cfg)
+    est = np.stack([tracker.step(frames[t]) for t in range(16)])
+    err = np.linalg.norm(est[-6:, 1] - T[10:16, 1], axis=1)
+    assert tracker.redetections >= 1
+    assert np.max(err) < 0.04
+
+
+def test_bad_frame_count_is_refused():
+    with pytest.raises(ValueError, match="n_frames"):
+        L.track_limb(lambda f: [], [], 0)

@@ -3,85 +3,114 @@
 Model (Hahn et al. 2, after [7]): a kinematic chain of two rigid parts,
 forearm and hand, made of truncated cones: the forearm from the elbow to
 the wrist (two cones), the hand from the wrist through palm and knuckles to
-the fingers (three cones).  The pose is the three joints elbow E, wrist W
-and hand centre H (world metres); the forearm length ``|W-E|`` and hand
-length ``|H-W|`` are fixed after initialisation (soft constraints), the cone
+the fingers (three truncated cones and one complete cone for the finger
+tips).  The pose is the three joints elbow E, wrist W and hand centre H
+(world metres); the forearm length ``|W-E|`` and hand length ``|H-W|`` are
+estimated at initialisation and then kept (soft constraints), the cone
 radii are the model's anthropometric defaults (:data:`DEFAULT_CONES`).
 
-Fit (the Shape Flow idea, Hahn et al. 2: "fits the parametric curve to
-multiple calibrated images by separating the grey value statistics on both
-sides of the projected curve"): the model's silhouette contour is projected
-into every view; along the contour normal at each contour point the grey
-profile is sampled, and the offset that best separates the grey-value
-statistics of the two sides (a local two-class Fisher criterion, as in the
-contracting-curve-density family Shape Flow belongs to) is the point's
-observed edge.  A robust Gauss-Newton step moves the 3D pose so that all
-contour points of all views reach their edges at once; the step is repeated
-with a shrinking search range.
+Image statistics (the Shape Flow idea, Hahn et al. 2: the curve is fitted
+"by separating the grey value statistics on both sides of the projected
+curve"): the statistics of both sides are not fixed grey values but are
+re-estimated from every frame, so a change of lighting cannot move the
+optimum.  Per view, the outside is described by a background model (the
+temporal median of the view over the sequence with the limb's skin-coloured
+samples left out, scaled by the frame's own global gain, which is estimated
+from the frame) and the inside by the limb's colour (a Gaussian in
+normalised rg chromaticity, which a gain change does not alter, learnt from
+the limb at initialisation).  Their per-pixel likelihood ratio gives a limb
+probability image (a two-class, region-based posterior in the Chan-Vese /
+Shape Flow sense) in which the projected model contour has to separate a
+limb-like inside from a background-like outside.
+
+Fit: the model's silhouette contour (cone sides, the elbow's rim and the
+finger tip) is projected into every view; along the contour normal the
+offset where the two-sided window means of the limb probability differ most
+(inside higher) is the point's observed edge.  A robust Gauss-Newton step
+moves the 3D joints so that all contour points of all views reach their
+edges at once (soft length constraints and a weak prior towards the
+prediction), repeated with a shrinking search range.  A pose's score is the
+region separation: mean limb probability inside the projected model minus
+the mean in a band just outside it, averaged over the views (1 = perfect).
 
 Tracking: two hypotheses run in parallel (Hahn et al. 2: "two instances of
-the Shape Flow algorithm"): one predicted with constant velocity, one kept
-at the last pose; both are fitted and a winner-takes-all step picks, per
-frame, the one whose contour separates the image statistics best; a loser
-that falls far behind is re-seeded from the winner.
+the Shape Flow algorithm"): (a) a constant-velocity prediction and (b) the
+last pose; both are fitted and the winner-takes-all choice per frame keeps
+the one with the better region separation; a loser left far behind is
+re-seeded from the winner.  When even the winner separates badly for a few
+frames the limb is re-detected (as at initialisation) and the detection
+competes as hypothesis (b).
 
-Initialisation (coarse, first frame): in each view the skin-coloured
-foreground blobs are found (:mod:`core.vision.skin`), the blob of the limb
-is the one whose principal-axis end points triangulate consistently across
-the views; its two ends give the elbow and the finger tips (the end that
-moves more over the first frames is the hand), from which E, W, H follow
-with the model's proportions.
+Initialisation (coarse, Hahn et al. 2): in each view the limb probability
+image gives blobs; the limb's blob combination is the one whose
+principal-axis end points triangulate consistently across the views
+(epipolar consistency as small reprojection error) with a limb's length;
+the narrow end is the finger tip.  The coarse pose is then fitted with free
+lengths from a few variants of the forearm/hand split on the first frames,
+and the best-separating fit fixes the model's lengths.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Optional, Sequence
 
 import cv2
 import numpy as np
 
 from ..geometry import Camera, triangulate
-from .skin import AdaptiveSkinModel, clean_mask, find_blobs
+from .skin import PRIOR_COV, PRIOR_MEAN, clean_mask, find_blobs
 
-# (start, end, radius at start, radius at end): start/end as (joint a, joint b, fraction)
-# Forearm: elbow -> mid -> wrist; hand: wrist -> palm -> knuckles -> fingers, positions along the
-# hand axis in units of the wrist-to-hand-centre length (hand centre at 1.0).
+# (joint a, fraction, joint b, fraction, radius at start, radius at end): positions along the forearm
+# (elbow 0 -> wrist 1) or along the hand axis in units of the wrist-to-hand-centre length (hand centre
+# at 1.0, finger tips at TIP_FRACTION).  Hahn et al. 2: forearm two truncated cones, hand three
+# truncated cones and a complete cone.
+TIP_FRACTION = 2.0
 DEFAULT_CONES: tuple[tuple[str, float, str, float, float, float], ...] = (
     ("forearm", 0.0, "forearm", 0.5, 0.043, 0.037),
     ("forearm", 0.5, "forearm", 1.0, 0.037, 0.027),
     ("hand", 0.0, "hand", 0.45, 0.027, 0.040),
     ("hand", 0.45, "hand", 1.15, 0.040, 0.035),
     ("hand", 1.15, "hand", 1.55, 0.033, 0.024),
+    ("hand", 1.55, "hand", TIP_FRACTION, 0.024, 0.0),
 )
-#: finger tip position along the hand axis (units of the wrist-to-hand-centre length)
-TIP_FRACTION = 2.0
-#: forearm share of the elbow-to-fingertip length for the coarse initialisation
-#: (forearm L, wrist->hand centre 0.35 L, fingertip at 2x that: L / (L + 0.7 L))
-INIT_FOREARM_SHARE = 1.0 / 1.7
-INIT_HAND_RATIO = 0.35
-#: variants of the coarse start tried on the first frame (length scale, shift along the limb in metres)
-INIT_SCALES = (1.0, 1.1, 1.2)
-INIT_SHIFTS_M = (-0.02, 0.0, 0.02)
+#: hand length (wrist to hand centre) over forearm length: variants tried at initialisation
+INIT_HAND_RATIOS = (0.30, 0.35, 0.40)
+#: elbow-to-fingertip length of a human hand-forearm limb, for picking the limb's blobs (metres)
+LIMB_LENGTH_RANGE = (0.25, 0.75)
 
 
 @dataclass
 class LimbFitConfig:
-    """Parameters of the contour fit (pixels at the views' full resolution, metres)."""
+    """Parameters of the evidence, the contour fit and the tracker (pixels at full resolution, metres)."""
 
-    points_per_cone: int = 6  # contour samples per cone side
-    search_px: tuple[float, ...] = (12.0, 9.0, 7.0, 5.0, 4.0, 3.0)  # edge-search half range per Gauss-Newton iteration
-    window_px: int = 4  # samples per side in the two-sided statistics
-    blur_sigma: float = 1.0
+    points_per_cone: int = 5  # contour samples per cone side
+    search_px: tuple[float, ...] = (10.0, 7.0, 5.0, 4.0)  # coarse iterations: edge search in the limb probability
+    fine_px: tuple[float, ...] = (3.0, 2.0, 2.0)  # fine iterations: colour edges agreeing with the probability edge
+    fine_agreement_px: float = 2.5
+    min_fisher: float = 2.0  # colour Fisher criterion below which a contour point has no colour edge
+    window_px: int = 3  # samples per side in the two-sided statistics
     length_sigma_m: float = 0.004  # soft constraint on forearm / hand length
     motion_sigma_m: float = 0.05  # prior on the step from the prediction (keeps the depth well posed)
-    huber_px: float = 2.0
-    min_contrast: float = 4.0  # grey-value difference below which a contour point has no edge
-    reseed_ratio: float = 0.6  # loser re-seeded when its score falls below this share of the winner's ...
-    reseed_frames: int = 3  # ... this many frames in a row
+    huber_px: float = 1.5
+    hidden_elbow_weight: float = 0.1  # weight of elbow-rim points whose skin edge lies inside the model (a sleeve over the elbow)
+    min_contrast: float = 0.25  # limb-probability difference below which a contour point has no edge
+    # evidence
+    noise_sigma: float = 4.0  # grey values per channel: sensor noise and compression
+    background_rel_sigma: float = 0.05  # relative spread of a background pixel after gain compensation
+    background_outlier: float = 0.02  # share of background pixels the median does not explain (shadows, moving body)
+    min_skin_sum: float = 60.0  # R+G+B below which a pixel is too dark to be skin
+    background_frames: int = 24  # frames sampled over the sequence for the background median
+    roi_margin_px: int = 45  # around the predicted limb, where the evidence is computed
+    # tracking
+    reseed_frames: int = 3  # loser re-seeded after this many frames far behind the winner
+    reseed_distance_m: float = 0.06
+    lost_score: float = 0.35  # region separation below which the winner is taken as lost ...
+    lost_frames: int = 3  # ... for this many frames in a row: re-detect
     max_jump_m: float = 0.15  # a fit moving a joint farther than this in one frame has diverged
-    init_frames: int = 6  # frames used to tell the hand end from the elbow end at initialisation
+    init_frames: int = 4  # frames whose fits fix the model's lengths at initialisation
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -103,10 +132,8 @@ class LimbModel:
         hv = H - W
         starts, ends, r0, r1 = [], [], [], []
         for a, fa0, b, fb, ra, rb in self.cones:
-            p0 = E + fa0 * fa if a == "forearm" else W + fa0 * hv
-            p1 = E + fb * fa if b == "forearm" else W + fb * hv
-            starts.append(p0)
-            ends.append(p1)
+            starts.append(E + fa0 * fa if a == "forearm" else W + fa0 * hv)
+            ends.append(E + fb * fa if b == "forearm" else W + fb * hv)
             r0.append(ra)
             r1.append(rb)
         return np.stack(starts, 1), np.stack(ends, 1), np.asarray(r0), np.asarray(r1)
@@ -115,13 +142,17 @@ class LimbModel:
 def contour_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int, radius_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Silhouette contour samples of the cone model in one view, for K poses at once.
 
-    For a point X on a cone's axis with radius r, the silhouette generators
-    touch the surface at ``X +- r w`` with ``w`` perpendicular to both the
-    axis and the viewing ray (exact for a cylinder, a close approximation
-    for the mildly tapered cones).  Returns pixels (K, P, 2) and outward unit
-    normals (K, P, 2), P = n_cones * 2 * n.
+    Sides: for a point X on a cone's axis with radius r the silhouette
+    generators touch the surface at ``X +- r w``, ``w`` perpendicular to the
+    axis and the viewing ray (exact for a cylinder, close for the mildly
+    tapered cones).  Ends: the elbow rim's point farthest from the limb in
+    the image (the rim circle's extreme along the projected axis, with two
+    neighbours at +-50 deg on the rim) and the finger tip, normals along the
+    projected axis.  Returns pixels (K, P, 2) and outward unit normals
+    (K, P, 2), P = n_cones * 2 * n + 4.
     """
     a, b, ra, rb = model.cone_axes(poses)  # (K, C, 3)
+    K = poses.shape[0]
     t = (np.arange(n) + 0.5) / n  # avoid the joints, where cones overlap
     X = a[:, :, None, :] + t[None, None, :, None] * (b - a)[:, :, None, :]  # (K, C, n, 3)
     r = radius_scale * (ra[:, None] + t[None, :] * (rb - ra)[:, None])[None, :, :, None]  # (1, C, n, 1)
@@ -129,146 +160,421 @@ def contour_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int, rad
     view = X - cam.centre
     w = _unit(np.cross(np.broadcast_to(axis, X.shape), view))
     side = np.stack([X + r * w, X - r * w], axis=3)  # (K, C, n, 2, 3)
-    uv = cam.project(side)
-    centre_uv = cam.project(X)[:, :, :, None, :]
-    normal = _unit(uv - centre_uv)
+    uv = cam.project(side).reshape(K, -1, 2)
+    normal = _unit(uv - cam.project(X)[:, :, :, None, :].repeat(2, axis=3).reshape(K, -1, 2))
+    # elbow rim: the rim direction that moves the image point farthest against the projected axis
+    E = poses[:, 0]
+    fdir = _unit(poses[:, 1] - E)
+    pE, pW = cam.project(E), cam.project(poses[:, 1])
+    u_img = _unit(pW - pE)  # (K, 2)
+    step = 1e-3
+    grad = np.stack([(cam.project(E + step * e) - pE) / step for e in np.eye(3)], axis=-1)  # (K, 2, 3)
+    away = -np.einsum("ki,kij->kj", u_img, grad)  # world direction moving the image point along -u
+    away = _unit(away - np.sum(away * fdir, -1, keepdims=True) * fdir)
+    side_dir = _unit(np.cross(fdir, away))
+    r_elbow = radius_scale * model.cones[0][4]
+    cap = []
+    for ang in (-0.87, 0.0, 0.87):  # +-50 deg on the rim
+        cap.append(E + r_elbow * (math.cos(ang) * away + math.sin(ang) * side_dir))
+    cap_uv = cam.project(np.stack(cap, 1))  # (K, 3, 2)
+    cap_n = _unit(cap_uv - pE[:, None, :])
+    tip = cam.project(poses[:, 1] + TIP_FRACTION * (poses[:, 2] - poses[:, 1]))
+    tip_n = _unit(tip - cam.project(poses[:, 2]))
+    uv = np.concatenate([uv, cap_uv, tip[:, None]], axis=1)
+    normal = np.concatenate([normal, cap_n, tip_n[:, None]], axis=1)
+    return uv, normal
+
+
+def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
+                  fractions: Sequence[float] = (-0.6, 0.0, 0.6)) -> np.ndarray:
+    """Samples inside the projected model (K, P, 2): per cone ``n`` axis positions x ``fractions`` of the radius."""
+    a, b, ra, rb = model.cone_axes(poses)
     K = poses.shape[0]
-    return uv.reshape(K, -1, 2), normal.reshape(K, -1, 2)
+    t = (np.arange(n) + 0.5) / n
+    X = a[:, :, None, :] + t[None, None, :, None] * (b - a)[:, :, None, :]
+    r = (ra[:, None] + t[None, :] * (rb - ra)[:, None])[None, :, :, None]
+    axis = _unit(b - a)[:, :, None, :]
+    w = _unit(np.cross(np.broadcast_to(axis, X.shape), X - cam.centre))
+    pts = np.stack([X + f * r * w for f in fractions], axis=3)
+    return cam.project(pts).reshape(K, -1, 2)
 
 
-def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Bilinear grey values at float pixel positions (..., 2); outside the image gives NaN."""
+def _sample(img: np.ndarray, xy: np.ndarray, outside: float = np.nan) -> np.ndarray:
+    """Bilinear values of a one-channel float32 image at float pixel positions (..., 2)."""
     shape = xy.shape[:-1]
-    flat = xy.reshape(-1, 2).astype(np.float32)
-    vals = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    flat = np.nan_to_num(xy.reshape(-1, 2), nan=-1e4).astype(np.float32)
+    vals = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=outside)
     return vals.reshape(shape)
 
 
-def edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, search_px: float, window: int,
-                 min_contrast: float, appearance: Optional[tuple[float, float]] = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per contour point, the offset along the normal that best separates the two sides' grey statistics.
+# ---------------------------------------------------------------------------
+# evidence: background and limb colour, re-estimated per frame
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class SkinColour:
+    """The limb's colour: a Gaussian in normalised rg chromaticity (gain invariant).
+
+    As a density over BGR pixels: with S = R+G+B uniform on [min_sum, 765] and
+    (r, g) = (R/S, G/S) the change of variables gives ``p(BGR) = N(rg) / (S^2 (765 - min_sum))``;
+    sensor noise adds ``noise^2 / S^2`` to the chromaticity variance (dark pixels have unsure colour).
+    """
+
+    mean: np.ndarray = field(default_factory=lambda: np.asarray(PRIOR_MEAN, dtype=float))
+    cov: np.ndarray = field(default_factory=lambda: np.asarray(PRIOR_COV, dtype=float))
+
+    def log_density(self, bgr: np.ndarray, noise_sigma: float, min_sum: float) -> np.ndarray:
+        """log p(pixel | limb) for float32 BGR pixels (..., 3)."""
+        S = bgr[..., 0] + bgr[..., 1] + bgr[..., 2]
+        Ss = np.maximum(S, 1.0)
+        dr = bgr[..., 2] / Ss - np.float32(self.mean[0])
+        dg = bgr[..., 1] / Ss - np.float32(self.mean[1])
+        extra = np.float32(noise_sigma**2) / (Ss * Ss)
+        a = np.float32(self.cov[0, 0]) + extra
+        c = np.float32(self.cov[1, 1]) + extra
+        b = np.float32(self.cov[0, 1])
+        det = a * c - b * b
+        maha = (c * dr * dr - 2 * b * dr * dg + a * dg * dg) / det
+        out = -0.5 * maha - 0.5 * np.log(np.float32(4 * np.pi**2) * det) - 2.0 * np.log(Ss) - np.float32(math.log(765.0 - min_sum))
+        return np.where(S >= min_sum, out, np.float32(-40.0))
+
+    def mahalanobis(self, bgr: np.ndarray) -> np.ndarray:
+        S = np.maximum(bgr[..., 0] + bgr[..., 1] + bgr[..., 2], 1.0)
+        d = np.stack([bgr[..., 2] / S - self.mean[0], bgr[..., 1] / S - self.mean[1]], -1)
+        inv = np.linalg.inv(self.cov)
+        return np.einsum("...i,ij,...j->...", d, inv, d)
+
+    def learnt_from(self, bgr_pixels: np.ndarray, min_sum: float, max_shift_sigma: float = 4.0) -> "SkinColour":
+        """The colour of ``bgr_pixels`` (N, 3) (robust mean and covariance), within ``max_shift_sigma``
+        prior standard deviations of the prior mean so that a bad sample cannot carry the model away."""
+        px = np.asarray(bgr_pixels, dtype=float).reshape(-1, 3)
+        S = px.sum(1)
+        px = px[S >= min_sum]
+        if len(px) < 20:
+            return self
+        rg = np.stack([px[:, 2], px[:, 1]], 1) / px.sum(1, keepdims=True)
+        med = np.median(rg, 0)
+        mad = 1.4826 * np.median(np.abs(rg - med), 0) + 1e-4
+        rg = rg[np.all(np.abs(rg - med) <= 3 * mad, axis=1)]
+        if len(rg) < 20:
+            return self
+        mean = rg.mean(0)
+        prior_sd = np.sqrt(np.diag(PRIOR_COV))
+        mean = PRIOR_MEAN + np.clip(mean - PRIOR_MEAN, -max_shift_sigma * prior_sd, max_shift_sigma * prior_sd)
+        cov = np.cov(rg.T) + np.diag([0.008**2, 0.006**2])  # floor: shading and the hand/forearm difference
+        return SkinColour(np.asarray(mean, dtype=float), cov)
+
+
+def _gain_grid(width: int, height: int, n: int = 2500, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).choice(width * height, size=min(n, width * height), replace=False)
+
+
+def frame_gain(img: np.ndarray, reference: np.ndarray, grid: np.ndarray) -> float:
+    """Global brightness of ``img`` relative to ``reference``: median ratio of R+G+B over a sparse pixel grid.
+
+    The limb covers a few per cent of the image, so the median follows the
+    lighting of the background and not the limb.
+    """
+    a = img.reshape(-1, 3)[grid].astype(np.float32).sum(1)
+    b = reference.reshape(-1, 3)[grid].astype(np.float32).sum(1)
+    ok = b > 60
+    if ok.sum() < 50:
+        return 1.0
+    return float(np.median(a[ok] / b[ok]))
+
+
+def _chromaticity_density(image: np.ndarray, min_sum: float, bins: int = 64) -> np.ndarray:
+    """Log density over normalised rg (bins x bins, per unit area) of an image's colours, smoothed, with a floor.
+
+    The alternative to the limb where the background model does not hold:
+    such pixels show colours of the scene (the body, the room), mostly far
+    from skin.
+    """
+    px = image.reshape(-1, 3).astype(np.float64)
+    S = px.sum(1)
+    px, S = px[S >= min_sum], S[S >= min_sum]
+    h = np.zeros((bins, bins))
+    if len(px):
+        ri = np.clip((px[:, 2] / S * bins).astype(int), 0, bins - 1)
+        gi = np.clip((px[:, 1] / S * bins).astype(int), 0, bins - 1)
+        np.add.at(h, (ri, gi), 1.0)
+        h /= len(px)
+    h = cv2.GaussianBlur(h, (0, 0), 1.5)
+    h = 0.97 * h + 0.03 / (bins * bins)  # floor: any colour may appear
+    return np.log(h * bins * bins / 0.5).astype(np.float32)  # per unit area of the rg triangle (area 1/2)
+
+
+def learn_background(frames: Sequence[np.ndarray], skin: SkinColour, max_skin_mahalanobis: float = 9.0,
+                     min_share: float = 0.2) -> np.ndarray:
+    """Background of one view (H, W, 3 float32): per pixel the median of the gain-normalised samples that do not look like the limb.
+
+    Samples whose chromaticity lies within ``max_skin_mahalanobis`` of the
+    limb's colour are left out of the median, so that an arm that rests in
+    one place for a while does not become background; a pixel that looks like
+    skin in nearly all samples (more than ``1 - min_share``: the face, the
+    other arm at rest) is a static skin-coloured thing and keeps its median.
+    """
+    if not frames:
+        raise ValueError("learn_background: no frames")
+    ref = frames[0]
+    grid = _gain_grid(ref.shape[1], ref.shape[0])
+    stack = np.stack([f.astype(np.float32) / frame_gain(f, ref, grid) for f in frames])  # (K, H, W, 3)
+    skin_like = skin.mahalanobis(stack) < max_skin_mahalanobis
+    skin_like &= stack.sum(-1) >= 60.0
+    n_ok = (~skin_like).sum(0)  # (H, W)
+    masked = np.where(skin_like[..., None], np.float32(np.inf), stack)
+    masked.sort(axis=0)
+    k = np.maximum((n_ok - 1) // 2, 0)
+    robust = np.take_along_axis(masked, k[None, :, :, None].repeat(3, axis=3), axis=0)[0]
+    plain = np.median(stack, axis=0)
+    use_robust = n_ok >= max(2, int(math.ceil(min_share * len(frames))))
+    return np.where(use_robust[..., None], robust, plain).astype(np.float32)
+
+
+class LimbEvidence:
+    """Per view: the background and the limb colour; per frame: the limb probability images (Hahn et al. 2)."""
+
+    def __init__(self, backgrounds: Sequence[np.ndarray], skin: SkinColour, config: Optional[LimbFitConfig] = None):
+        self.backgrounds = [np.asarray(b, dtype=np.float32) for b in backgrounds]
+        self.skin = skin
+        self.cfg = config or LimbFitConfig()
+        self.scene_colours = [_chromaticity_density(b, self.cfg.min_skin_sum) for b in self.backgrounds]
+        h, w = self.backgrounds[0].shape[:2]
+        self.grid = _gain_grid(w, h)
+        self.gains = [1.0] * len(self.backgrounds)
+
+    @classmethod
+    def learn(cls, frame_source: Callable[[int], Sequence[np.ndarray]], n_frames: int,
+              config: Optional[LimbFitConfig] = None, skin: Optional[SkinColour] = None) -> "LimbEvidence":
+        """Background per view from ``config.background_frames`` frames spread evenly over the sequence."""
+        cfg = config or LimbFitConfig()
+        skin = skin or SkinColour()
+        idx = np.unique(np.linspace(0, n_frames - 1, min(cfg.background_frames, n_frames)).round().astype(int))
+        per_view: list[list[np.ndarray]] = []
+        for f in idx:
+            for v, img in enumerate(frame_source(int(f))):
+                if len(per_view) <= v:
+                    per_view.append([])
+                per_view[v].append(img)
+        return cls([learn_background(frames, skin) for frames in per_view], skin, cfg)
+
+    def log_odds(self, img: np.ndarray, view: int, roi: Optional[tuple[int, int, int, int]] = None) -> np.ndarray:
+        """log p(pixel | limb) - log p(pixel | background) in ``roi`` (x0, y0, x1, y1) of view ``view``.
+
+        The background likelihood is a Gaussian around the learnt background
+        scaled by this frame's gain (estimated from the frame itself), with a
+        small uniform share for what the median does not explain; the limb's
+        is :meth:`SkinColour.log_density`.
+        """
+        cfg = self.cfg
+        B = self.backgrounds[view]
+        x0, y0, x1, y1 = roi if roi is not None else (0, 0, B.shape[1], B.shape[0])
+        I = img[y0:y1, x0:x1].astype(np.float32)
+        gB = np.float32(self.gains[view]) * B[y0:y1, x0:x1]
+        d = I - gB
+        s2 = np.float32(cfg.noise_sigma**2) + (np.float32(cfg.background_rel_sigma) * gB) ** 2
+        l_bg = -0.5 * (d * d / s2).sum(-1) - 0.5 * np.log(s2).sum(-1) - np.float32(1.5 * math.log(2 * math.pi))
+        # what the median does not explain (the moving body, a changed background) still has the scene's colours
+        S = np.maximum(I.sum(-1), 1.0)
+        hist = self.scene_colours[view]
+        bins = hist.shape[0]
+        ri = np.clip((I[..., 2] / S * bins).astype(np.int32), 0, bins - 1)
+        gi = np.clip((I[..., 1] / S * bins).astype(np.int32), 0, bins - 1)
+        l_other = hist[ri, gi] - 2.0 * np.log(S) - np.float32(math.log(765.0 - cfg.min_skin_sum))
+        l_bg = np.logaddexp(np.float32(math.log(1 - cfg.background_outlier)) + l_bg,
+                            np.float32(math.log(cfg.background_outlier)) + l_other)
+        l_limb = self.skin.log_density(I, cfg.noise_sigma, cfg.min_skin_sum)
+        return np.clip(l_limb - l_bg, -15.0, 15.0)
+
+    def frame(self, frames: Sequence[np.ndarray], rois: Optional[Sequence[Optional[tuple[int, int, int, int]]]] = None) -> "FrameEvidence":
+        """The frame's limb probability images and float32 colour images."""
+        return FrameEvidence(self.probability_maps(frames, rois), [np.asarray(f, dtype=np.float32) for f in frames])
+
+    def probability_maps(self, frames: Sequence[np.ndarray], rois: Optional[Sequence[Optional[tuple[int, int, int, int]]]] = None) -> list[np.ndarray]:
+        """Limb probability (float32, full image size, 0 outside the ROI) per view; updates the gains."""
+        out = []
+        for v, img in enumerate(frames):
+            self.gains[v] = frame_gain(img, self.backgrounds[v], self.grid)
+            roi = rois[v] if rois is not None else None
+            L = self.log_odds(img, v, roi)
+            P = np.zeros(img.shape[:2], np.float32)
+            x0, y0 = (roi[0], roi[1]) if roi is not None else (0, 0)
+            P[y0:y0 + L.shape[0], x0:x0 + L.shape[1]] = 1.0 / (1.0 + np.exp(-L))
+            out.append(P)
+        return out
+
+
+# ---------------------------------------------------------------------------
+# the contour fit
+# ---------------------------------------------------------------------------
+
+
+def edge_offsets(prob: np.ndarray, uv: np.ndarray, normal: np.ndarray, search_px: float, window: int,
+                 min_contrast: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per contour point, the offset along the outward normal where the limb probability drops most.
 
     The profile is sampled at integer offsets in ``[-search - window, search + window]``;
-    for each candidate offset ``d`` the inside window ``(d - window, d]`` and the
-    outside window ``(d, d + window]`` give means and variances, and the local
-    Fisher criterion ``(m_in - m_out)^2 / (v_in + v_out + 1)`` is maximised.
-    With the limb's grey-value ``appearance`` (mean, std) the criterion is
-    weighted by how much the inside window looks like the limb and the
-    outside window does not, so shading edges inside the limb (a highlight)
-    are not taken for its outline.
+    at each candidate offset ``d`` the inside window ``(d - window, d]`` and the
+    outside window ``(d, d + window]`` are averaged and the offset with the
+    largest ``m_in - m_out`` (the inside limb-like, the outside not) wins,
+    refined to sub-pixel by a parabola through its neighbours.
     Returns offsets (P,) in pixels (positive: the edge lies outside the model)
-    and the contrast ``|m_in - m_out|`` there (P,), NaN/0 where no edge is found.
+    and the contrast ``m_in - m_out`` there (P,), NaN/0 where no edge is found.
     """
     R = int(math.ceil(search_px))
-    k = np.arange(-R - window + 1, R + window + 1)  # sample offsets
-    prof = _sample(img, uv[:, None, :] + k[None, :, None] * normal[:, None, :])  # (P, S)
+    k = np.arange(-R - window + 1, R + window + 1)
+    prof = _sample(prob, uv[:, None, :] + k[None, :, None] * normal[:, None, :])  # (P, S)
     valid_pt = np.all(np.isfinite(prof), axis=1)
     prof = np.where(np.isfinite(prof), prof, 0.0)
-    c1 = np.concatenate([np.zeros((len(prof), 1)), np.cumsum(prof, axis=1)], axis=1)
-    c2 = np.concatenate([np.zeros((len(prof), 1)), np.cumsum(prof * prof, axis=1)], axis=1)
-    # candidate d = k[j] for j with full windows on both sides
+    c1 = np.concatenate([np.zeros((len(prof), 1), np.float32), np.cumsum(prof, axis=1)], axis=1)
     j = np.arange(window - 1, len(k) - window)
     d = k[j]
     keep = np.abs(d) <= R
     j, d = j[keep], d[keep]
-    s_in = c1[:, j + 1] - c1[:, j + 1 - window]
-    q_in = c2[:, j + 1] - c2[:, j + 1 - window]
-    s_out = c1[:, j + 1 + window] - c1[:, j + 1]
-    q_out = c2[:, j + 1 + window] - c2[:, j + 1]
-    m_in, m_out = s_in / window, s_out / window
-    v_in = np.maximum(q_in / window - m_in**2, 0.0)
-    v_out = np.maximum(q_out / window - m_out**2, 0.0)
-    fisher = (m_in - m_out) ** 2 / (v_in + v_out + 1.0)
-    if appearance is not None:
-        mu, sd = appearance
-        like_in = np.exp(-0.5 * ((m_in - mu) / (2.0 * sd)) ** 2)
-        like_out = np.exp(-0.5 * ((m_out - mu) / sd) ** 2)
-        fisher = fisher * like_in * (1.0 - like_out)
-    best = np.argmax(fisher, axis=1)
+    diff = ((c1[:, j + 1] - c1[:, j + 1 - window]) - (c1[:, j + 1 + window] - c1[:, j + 1])) / window
+    best = np.argmax(diff, axis=1)
     rows = np.arange(len(prof))
-    contrast = np.abs(m_in - m_out)[rows, best]
-    off = d[best].astype(float)
+    contrast = diff[rows, best]
+    lo = diff[rows, np.maximum(best - 1, 0)]
+    hi = diff[rows, np.minimum(best + 1, len(d) - 1)]
+    denom = lo - 2 * contrast + hi
+    frac = np.where((best > 0) & (best < len(d) - 1) & (denom < -1e-6), 0.5 * (lo - hi) / np.where(denom < -1e-6, denom, -1.0), 0.0)
+    # offsets: the window boundary sits between samples d and d + 1
+    off = d[best] + 0.5 + np.clip(frac, -0.5, 0.5)
     ok = valid_pt & (contrast >= min_contrast)
     return np.where(ok, off, np.nan), np.where(ok, contrast, 0.0)
 
 
-def separation_score(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, window: int) -> float:
-    """How well the contour separates the grey statistics right at the contour: mean local Fisher criterion."""
-    k = np.arange(-window + 1, window + 1)
-    prof = _sample(img, uv[:, None, :] + k[None, :, None] * normal[:, None, :])
-    ok = np.all(np.isfinite(prof), axis=1)
-    if not ok.any():
-        return 0.0
-    prof = prof[ok]
-    inside, outside = prof[:, :window], prof[:, window:]
-    f = (inside.mean(1) - outside.mean(1)) ** 2 / (inside.var(1) + outside.var(1) + 1.0)
-    return float(np.mean(f)) * ok.mean()
+def colour_edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, search_px: float, window: int,
+                        noise_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per contour point, the offset along the normal that best separates the colour statistics of both sides.
+
+    The local two-class Fisher criterion of Shape Flow's "grey value
+    statistics on both sides", on the three colour channels: for each
+    candidate offset the inside and outside windows give means and variances
+    per channel, and ``sum_c (m_in - m_out)^2 / (v_in + v_out + noise^2)`` is
+    maximised (sub-pixel by a parabola).  The statistics are the current
+    frame's own, so a lighting change scales both sides alike and leaves the
+    optimum where it is.  ``img`` is float32 BGR.  Returns offsets (P,) and
+    the criterion there (P,), NaN where the profile leaves the image.
+    """
+    R = int(math.ceil(search_px))
+    k = np.arange(-R - window + 1, R + window + 1)
+    xy = uv[:, None, :] + k[None, :, None] * normal[:, None, :]
+    P, S = xy.shape[:2]
+    flat = np.nan_to_num(xy.reshape(-1, 2), nan=-1e4).astype(np.float32)
+    prof = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=(np.nan, np.nan, np.nan)).reshape(P, S, 3)
+    valid_pt = np.all(np.isfinite(prof), axis=(1, 2))
+    prof = np.where(np.isfinite(prof), prof, 0.0)
+    z = np.zeros((P, 1, 3), np.float32)
+    c1 = np.concatenate([z, np.cumsum(prof, axis=1)], axis=1)
+    c2 = np.concatenate([z, np.cumsum(prof * prof, axis=1)], axis=1)
+    j = np.arange(window - 1, len(k) - window)
+    d = k[j]
+    keep = np.abs(d) <= R
+    j, d = j[keep], d[keep]
+    m_in = (c1[:, j + 1] - c1[:, j + 1 - window]) / window
+    m_out = (c1[:, j + 1 + window] - c1[:, j + 1]) / window
+    v_in = np.maximum((c2[:, j + 1] - c2[:, j + 1 - window]) / window - m_in**2, 0.0)
+    v_out = np.maximum((c2[:, j + 1 + window] - c2[:, j + 1]) / window - m_out**2, 0.0)
+    fisher = np.sum((m_in - m_out) ** 2 / (v_in + v_out + noise_sigma**2), axis=2)
+    best = np.argmax(fisher, axis=1)
+    rows = np.arange(P)
+    top = fisher[rows, best]
+    lo = fisher[rows, np.maximum(best - 1, 0)]
+    hi = fisher[rows, np.minimum(best + 1, len(d) - 1)]
+    denom = lo - 2 * top + hi
+    inner = (best > 0) & (best < len(d) - 1) & (denom < -1e-6)
+    frac = np.where(inner, 0.5 * (lo - hi) / np.where(inner, denom, -1.0), 0.0)
+    off = d[best] + 0.5 + np.clip(frac, -0.5, 0.5)
+    return np.where(valid_pt, off, np.nan), np.where(valid_pt, top, 0.0)
+
+
+@dataclass
+class FrameEvidence:
+    """One frame's images for the fit: limb probability and float32 colour per view."""
+
+    prob: list[np.ndarray]
+    colour: list[np.ndarray]
 
 
 class LimbFitter:
-    """Fits the limb model to a set of calibrated grey images (one frame) by robust Gauss-Newton."""
+    """Fits the limb model to one frame's evidence by robust Gauss-Newton (coarse: limb probability; fine: colour edges)."""
 
     def __init__(self, cameras: Sequence[Camera], model: LimbModel, config: Optional[LimbFitConfig] = None):
         self.cameras = list(cameras)
         self.model = model
         self.cfg = config or LimbFitConfig()
-        self.appearance: list[Optional[tuple[float, float]]] = [None] * len(self.cameras)
-
-    def learn_appearance(self, images: Sequence[np.ndarray], pose: np.ndarray, rate: float = 1.0) -> None:
-        """Grey-value mean and spread of the limb in every view, sampled inside the projected model."""
-        for i, (img, cam) in enumerate(zip(images, self.cameras)):
-            pts = []
-            for scale in (0.0, 0.4, 0.75):
-                uv, _ = contour_points(self.model, pose[None], cam, self.cfg.points_per_cone, radius_scale=scale)
-                pts.append(uv[0])
-            v = _sample(img, np.concatenate(pts))
-            v = v[np.isfinite(v)]
-            if len(v) < 10:
-                continue
-            mu, sd = float(np.median(v)), float(max(1.4826 * np.median(np.abs(v - np.median(v))), 6.0))
-            old = self.appearance[i]
-            self.appearance[i] = (mu, sd) if old is None else ((1 - rate) * old[0] + rate * mu, (1 - rate) * old[1] + rate * sd)
 
     def _all_contours(self, poses: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         return [contour_points(self.model, poses, cam, self.cfg.points_per_cone) for cam in self.cameras]
 
-    def score(self, images: Sequence[np.ndarray], pose: np.ndarray) -> float:
-        """Separation of the grey statistics along the pose's projected contour, averaged over the views."""
-        cs = self._all_contours(pose[None])
-        return float(np.mean([separation_score(img, uv[0], n[0], self.cfg.window_px) for img, (uv, n) in zip(images, cs)]))
+    def scores(self, ev: FrameEvidence, poses: np.ndarray) -> np.ndarray:
+        """Region separation of K poses (K,): mean probability inside minus in a band 3-6 px outside, averaged over views."""
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3, 3)
+        total = np.zeros(len(poses))
+        for prob, cam in zip(ev.prob, self.cameras):
+            inside = _sample(prob, region_points(self.model, poses, cam), 0.0)
+            uv, nrm = contour_points(self.model, poses, cam, self.cfg.points_per_cone)
+            band = _sample(prob, np.concatenate([uv + 3.0 * nrm, uv + 6.0 * nrm], axis=1), 0.0)
+            total += np.nan_to_num(inside.mean(1) - band.mean(1), nan=-1.0)
+        return total / len(self.cameras)
 
-    def fit(self, images: Sequence[np.ndarray], start: np.ndarray, prior: Optional[np.ndarray] = None) -> np.ndarray:
+    def score(self, ev: FrameEvidence, pose: np.ndarray) -> float:
+        return float(self.scores(ev, pose[None])[0])
+
+    def _observations(self, ev: FrameEvidence, view: int, uv: np.ndarray, nrm: np.ndarray, search: float,
+                      fine: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Edge offsets and weights of one view's contour points."""
+        cfg = self.cfg
+        off, contrast = edge_offsets(ev.prob[view], uv, nrm, search, cfg.window_px, cfg.min_contrast)
+        weight = np.minimum(contrast / 0.6, 1.0)
+        if fine:
+            # the colour edge is unbiased (the probability edge leans outwards by the mixed rim pixels);
+            # it is taken only where it agrees with the limb's probability edge, so clutter cannot pull
+            c_off, fisher = colour_edge_offsets(ev.colour[view], uv, nrm, search, cfg.window_px, cfg.noise_sigma)
+            agree = np.isfinite(off) & (np.abs(c_off - off) <= cfg.fine_agreement_px) & (fisher >= cfg.min_fisher)
+            off = np.where(agree, c_off, np.nan)
+        # the elbow's rim: the sleeve may hide the start of the forearm, so skin that begins later than
+        # the model's elbow is weak evidence; skin reaching farther back than the model is not
+        cap = slice(len(uv) - 4, len(uv) - 1)
+        weight[cap] = np.where(off[cap] < -0.5, cfg.hidden_elbow_weight * weight[cap], weight[cap])
+        return off, weight
+
+    def fit(self, ev: FrameEvidence, start: np.ndarray, prior: Optional[np.ndarray] = None,
+            search_px: Optional[Sequence[float]] = None, fine_px: Optional[Sequence[float]] = None) -> np.ndarray:
         """Refine the pose (3, 3) [E, W, H] from ``start``; ``prior`` (3, 3) is the predicted pose."""
         cfg = self.cfg
         pose = np.asarray(start, dtype=float).copy()
         prior = pose.copy() if prior is None else np.asarray(prior, dtype=float)
         h = 1e-3
-        for search in cfg.search_px:
+        schedule = [(s, False) for s in (search_px or cfg.search_px)] + [(s, True) for s in (cfg.fine_px if fine_px is None else fine_px)]
+        for search, fine in schedule:
             theta = pose.reshape(9)
             perturbed = np.repeat(theta[None], 10, axis=0)
             perturbed[1:] += np.eye(9) * h
             poses = perturbed.reshape(10, 3, 3)
             rows, res, wts = [], [], []
-            for img, app, (uv, nrm) in zip(images, self.appearance, self._all_contours(poses)):
-                off, contrast = edge_offsets(img, uv[0], nrm[0], search, cfg.window_px, cfg.min_contrast, app)
+            for v, (uv, nrm) in enumerate(self._all_contours(poses)):
+                off, weight = self._observations(ev, v, uv[0], nrm[0], search, fine)
                 ok = np.isfinite(off)
                 if not ok.any():
                     continue
-                # d(normal displacement)/d(theta): numerically, with the base normals
-                du = np.einsum("kpi,pi->kp", uv[1:] - uv[0][None], nrm[0]) / h  # (9, P)
+                du = np.einsum("kpi,pi->kp", uv[1:] - uv[0][None], nrm[0]) / h  # d(normal displacement)/d(theta)
                 rows.append(du.T[ok])
                 res.append(off[ok])
                 a = np.abs(off[ok])
                 huber = np.where(a <= cfg.huber_px, 1.0, cfg.huber_px / np.maximum(a, 1e-9))
-                wts.append(huber * np.minimum(contrast[ok] / 20.0, 1.0))
+                wts.append(huber * weight[ok])
             if not rows:
                 break
-            J = np.concatenate(rows)
+            J = np.nan_to_num(np.concatenate(rows))
             r = np.concatenate(res)
             w = np.concatenate(wts)
             A = (J * w[:, None]).T @ J
             g = (J * w[:, None]).T @ r
-            # soft constraints: segment lengths, and a weak prior towards the prediction
             for (i, j), L in (((0, 1), self.model.forearm_length), ((1, 2), self.model.hand_length)):
                 v = pose[j] - pose[i]
                 n = float(np.linalg.norm(v))
@@ -293,12 +599,37 @@ class LimbFitter:
         return pose
 
 
+# ---------------------------------------------------------------------------
+# tracking
+# ---------------------------------------------------------------------------
+
+
 @dataclass
 class _Hypothesis:
     pose: np.ndarray
     velocity: np.ndarray
     score: float = 0.0
     behind: int = 0
+
+
+def limb_roi(cameras: Sequence[Camera], poses: Sequence[np.ndarray], margin: int) -> list[tuple[int, int, int, int]]:
+    """Per view the pixel box (x0, y0, x1, y1) around the projected finger tip, joints and elbow rim of ``poses``, plus ``margin``."""
+    pts = []
+    for p in poses:
+        tip = p[1] + TIP_FRACTION * (p[2] - p[1])
+        pts.extend([p[0], p[1], p[2], tip])
+    P = np.asarray(pts)
+    out = []
+    for cam in cameras:
+        uv = cam.project(P)
+        uv = uv[np.all(np.isfinite(uv), axis=1)]
+        if not len(uv):
+            out.append((0, 0, cam.width, cam.height))
+            continue
+        x0, y0 = np.floor(uv.min(0)).astype(int) - margin
+        x1, y1 = np.ceil(uv.max(0)).astype(int) + margin
+        out.append((max(int(x0), 0), max(int(y0), 0), min(int(x1), cam.width), min(int(y1), cam.height)))
+    return out
 
 
 @dataclass
@@ -308,14 +639,18 @@ class LimbTracker:
     cameras: Sequence[Camera]
     model: LimbModel
     start: np.ndarray
+    evidence: LimbEvidence
     config: LimbFitConfig = field(default_factory=LimbFitConfig)
 
     def __post_init__(self) -> None:
         self.fitter = LimbFitter(self.cameras, self.model, self.config)
         p = np.asarray(self.start, dtype=float)
-        # hypothesis 0: constant velocity; hypothesis 1: constant position
+        # hypothesis 0: constant velocity; hypothesis 1: constant position (or a re-detection)
         self.hyps = [_Hypothesis(p.copy(), np.zeros((3, 3))), _Hypothesis(p.copy(), np.zeros((3, 3)))]
         self.winner = 0
+        self.low_frames = 0
+        self.redetections = 0
+        self.last_score = 0.0
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
         """A fitted pose is kept only if it moved at most ``max_jump_m`` and kept its segment lengths."""
@@ -327,91 +662,124 @@ class LimbTracker:
         lh = float(np.linalg.norm(pose[2] - pose[1]))
         return abs(lf / self.model.forearm_length - 1) < 0.2 and abs(lh / self.model.hand_length - 1) < 0.3
 
-    def step(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Fit both hypotheses to the next frame's grey images; returns the winner's pose (3, 3)."""
+    def step(self, frames: Sequence[np.ndarray]) -> np.ndarray:
+        """Fit both hypotheses to the next frame's BGR views; returns the winner's pose (3, 3)."""
         cfg = self.config
-        for k, hyp in enumerate(self.hyps):
-            pred = hyp.pose + (hyp.velocity if k == 0 else 0.0)
-            new = self.fitter.fit(images, pred, pred)
+        preds = [h.pose + (h.velocity if k == 0 else 0.0) for k, h in enumerate(self.hyps)]
+        rois = limb_roi(self.cameras, preds + [h.pose for h in self.hyps], cfg.roi_margin_px)
+        maps = self.evidence.frame(frames, rois)
+        for k, (hyp, pred) in enumerate(zip(self.hyps, preds)):
+            new = self.fitter.fit(maps, pred, pred)
             if not self._plausible(new, hyp.pose):
                 new = hyp.pose.copy()  # a diverged fit: hold the last pose, the other hypothesis may carry on
             hyp.velocity = new - hyp.pose
             hyp.pose = new
-            hyp.score = self.fitter.score(images, new)
-        scores = [h.score for h in self.hyps]
+        scores = self.fitter.scores(maps, np.stack([h.pose for h in self.hyps]))
+        for hyp, s in zip(self.hyps, scores):
+            hyp.score = float(s)
         self.winner = int(np.argmax(scores))
         win = self.hyps[self.winner]
+        self.low_frames = self.low_frames + 1 if win.score < cfg.lost_score else 0
+        if self.low_frames >= cfg.lost_frames:
+            found = self._redetect(frames)
+            if found is not None and found[1] > win.score:
+                loser = self.hyps[1 - self.winner]
+                loser.pose, loser.velocity, loser.score, loser.behind = found[0], np.zeros((3, 3)), found[1], 0
+                self.winner = 1 - self.winner
+                win = loser
+                self.redetections += 1
+            self.low_frames = 0
         for k, hyp in enumerate(self.hyps):
             if k == self.winner:
                 hyp.behind = 0
                 continue
             far = float(np.max(np.linalg.norm(hyp.pose - win.pose, axis=1)))
-            hyp.behind = hyp.behind + 1 if (hyp.score < cfg.reseed_ratio * win.score or far > 0.08) else 0
+            hyp.behind = hyp.behind + 1 if far > cfg.reseed_distance_m else 0
             if hyp.behind >= cfg.reseed_frames:
                 hyp.pose, hyp.velocity, hyp.behind = win.pose.copy(), win.velocity.copy(), 0
+        self.last_score = win.score
         return win.pose.copy()
 
+    def _redetect(self, frames: Sequence[np.ndarray]) -> Optional[tuple[np.ndarray, float]]:
+        """The limb found afresh from the whole images (as at initialisation) and fitted with the known lengths."""
+        maps = self.evidence.frame(frames)
+        ends = limb_ends_from_maps(maps.prob, self.cameras)
+        if ends is None:
+            return None
+        m = self.model
+        best = None
+        for tip, elbow in (ends, ends[::-1]):  # which end is the hand: the better-separating fit tells
+            u = _unit(tip - elbow)
+            for shift in (-0.03, 0.0, 0.03):  # the blob ends sit a little inside the true ends
+                e = elbow + shift * u
+                cand = np.stack([e, e + m.forearm_length * u, e + (m.forearm_length + m.hand_length) * u])
+                pose = self.fitter.fit(maps, cand, cand, search_px=(14.0, 10.0) + tuple(self.config.search_px))
+                s = self.fitter.score(maps, pose)
+                if best is None or s > best[1]:
+                    best = (pose, s)
+        return best
 
-def grey_views(frames: Sequence[np.ndarray], sigma: float) -> list[np.ndarray]:
-    """Float32 grey images, lightly blurred so the contour's edge search sees a smooth profile."""
-    out = []
-    for f in frames:
-        g = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if f.ndim == 3 else f
-        g = g.astype(np.float32)
-        if sigma > 0:
-            g = cv2.GaussianBlur(g, (0, 0), sigma)
-        out.append(g)
-    return out
+
+# ---------------------------------------------------------------------------
+# initialisation
+# ---------------------------------------------------------------------------
 
 
-def _blob_axis_ends(labels: np.ndarray, blob) -> tuple[np.ndarray, np.ndarray]:
+def _blob_axis_ends(labels: np.ndarray, blob) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Ends of a blob's principal axis (2,) x2 and the blob's width near each end (pixels)."""
     x0, y0, w, h = blob.bbox
     ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == blob.label)
     pts = np.stack([xs + x0, ys + y0], 1).astype(float)
     c = pts.mean(0)
     d = pts - c
-    vals, vecs = np.linalg.eigh(d.T @ d / len(pts))
+    _, vecs = np.linalg.eigh(d.T @ d / len(pts))
     s = d @ vecs[:, 1]
-    return pts[s >= np.percentile(s, 98)].mean(0), pts[s <= np.percentile(s, 2)].mean(0)
+    across = d @ vecs[:, 0]
+    lo, hi = np.percentile(s, 2), np.percentile(s, 98)
+    span = max(hi - lo, 1.0)
+    near_hi = s >= hi - 0.2 * span
+    near_lo = s <= lo + 0.2 * span
+    width_hi = float(np.ptp(across[near_hi])) if near_hi.sum() > 2 else 0.0
+    width_lo = float(np.ptp(across[near_lo])) if near_lo.sum() > 2 else 0.0
+    return pts[s >= np.percentile(s, 99)].mean(0), pts[s <= np.percentile(s, 1)].mean(0), width_hi, width_lo
 
 
-#: elbow-to-fingertip length of a human hand-forearm limb, for picking the limb's blobs (metres)
-LIMB_LENGTH_RANGE = (0.25, 0.75)
+def limb_ends_from_maps(maps: Sequence[np.ndarray], cameras: Sequence[Camera], min_area: int = 60,
+                        max_area_frac: float = 0.05, max_reproj_px: float = 8.0,
+                        threshold: float = 0.5) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """The limb's finger tip and elbow end in 3D from the limb probability images (None if not found).
 
-
-def _limb_ends(frames: Sequence[np.ndarray], cameras: Sequence[Camera], min_area: int = 80,
-               max_area_frac: float = 0.05, max_reproj_px: float = 8.0) -> Optional[np.ndarray]:
-    """The limb's two 3D end points (2, 3) from the skin blobs of all views (None if not found).
-
-    Every combination of one blob per view is tried; the ends of each blob's
-    principal axis are triangulated (both end orderings per view); among the
-    combinations whose 3D length is that of a forearm with hand
-    (:data:`LIMB_LENGTH_RANGE`) the one with the smallest reprojection error wins.
+    Every combination of one blob per view (the six largest) is tried with
+    both end orderings per view; the ends are triangulated and the
+    combination with the smallest reprojection error (epipolar consistency)
+    whose 3D length is that of a forearm with hand (:data:`LIMB_LENGTH_RANGE`)
+    wins.  The finger tip is the end where the blobs are narrower (the model
+    tapers from the elbow's 4.3 cm radius to the finger tips).
     """
     per_view = []
-    for f in frames:
-        mask = clean_mask(AdaptiveSkinModel().mask(f))
+    for prob in maps:
+        mask = clean_mask((prob > threshold).astype(np.uint8) * 255)
         labels, blobs = find_blobs(mask, min_area)
         blobs = [b for b in blobs if b.area <= max_area_frac * mask.size][:6]
-        per_view.append([(_blob_axis_ends(labels, b), b.area) for b in blobs])
+        per_view.append([_blob_axis_ends(labels, b) for b in blobs])
     if any(not v for v in per_view):
         return None
     best = None
-    import itertools
-
     for combo in itertools.product(*per_view):
         for flips in itertools.product((False, True), repeat=len(combo) - 1):
-            ends_a, ends_b = [], []
-            for i, ((e0, e1), _) in enumerate(combo):
+            ends_a, ends_b, width_a, width_b = [], [], 0.0, 0.0
+            for i, (e0, e1, w0, w1) in enumerate(combo):
                 flip = i > 0 and flips[i - 1]
                 ends_a.append(e1 if flip else e0)
                 ends_b.append(e0 if flip else e1)
+                width_a += w1 if flip else w0
+                width_b += w0 if flip else w1
             A = triangulate(list(cameras), np.array(ends_a))
             B = triangulate(list(cameras), np.array(ends_b))
             if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
                 continue
             if min(float(cam.depth(X)) for cam in cameras for X in (A, B)) < 0.5:
-                continue  # in front of every camera, not in the rig itself
+                continue
             err = 0.0
             for cam, ua, ub in zip(cameras, ends_a, ends_b):
                 err += float(np.linalg.norm(cam.project(A) - ua) + np.linalg.norm(cam.project(B) - ub))
@@ -420,99 +788,161 @@ def _limb_ends(frames: Sequence[np.ndarray], cameras: Sequence[Camera], min_area
             if not LIMB_LENGTH_RANGE[0] <= length <= LIMB_LENGTH_RANGE[1] or err > max_reproj_px:
                 continue
             if best is None or err < best[0]:
-                best = (err, np.stack([A, B]))
+                best = (err, (A, B) if width_a < width_b else (B, A))
     return None if best is None else best[1]
 
 
-def initial_pose(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Sequence[Camera], n_frames: int,
-                 config: Optional[LimbFitConfig] = None, sites: Optional[np.ndarray] = None) -> tuple[np.ndarray, LimbModel]:
-    """Coarse pose (3, 3) [E, W, H] and model lengths at the first frame (Hahn et al. 2: coarse initialisation).
+def initial_pose(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: Optional[LimbFitConfig] = None
+                 ) -> tuple[np.ndarray, LimbModel]:
+    """Coarse pose (3, 3) [E, W, H] and model lengths from one frame's limb probability images (Hahn et al. 2).
 
-    The limb's two ends are triangulated from the skin blobs of the first
-    frames; the end that moves more is the hand's (the hand moves more than
-    the elbow), or, when both move alike, the one nearer a working site.
+    The finger tip and elbow come from :func:`limb_ends_from_maps`; E, W, H
+    follow with a middle hand-to-forearm ratio (finger tips at
+    ``TIP_FRACTION`` hand lengths from the wrist).
     """
-    cfg = config or LimbFitConfig()
-    tracks = []
-    for f in range(min(cfg.init_frames, n_frames)):
-        ends = _limb_ends(frame_source(f), cameras)
-        if ends is not None:
-            if tracks and np.linalg.norm(ends[0] - tracks[-1][1]) + np.linalg.norm(ends[1] - tracks[-1][0]) < \
-                    np.linalg.norm(ends[0] - tracks[-1][0]) + np.linalg.norm(ends[1] - tracks[-1][1]):
-                ends = ends[::-1]
-            tracks.append(ends)
-    if not tracks:
-        raise ValueError("no skin-coloured limb found in the first frames of the views for the coarse initialisation")
-    first = tracks[0]
-    if len(tracks) > 1:
-        motion = np.sum([np.linalg.norm(tracks[i] - tracks[i - 1], axis=1) for i in range(1, len(tracks))], axis=0)
-    else:
-        motion = np.zeros(2)
-    tip_idx = int(np.argmax(motion))
-    if sites is not None and len(sites) and (len(tracks) < 2 or max(motion) < 1.3 * min(motion) + 0.005):
-        dist = [float(np.min(np.linalg.norm(np.asarray(sites) - e, axis=1))) for e in first]
-        tip_idx = int(np.argmin(dist))
-    tip, elbow = first[tip_idx], first[1 - tip_idx]
+    ends = limb_ends_from_maps(maps, cameras)
+    if ends is None:
+        raise ValueError("no limb-coloured foreground blob triangulates consistently across the views for the coarse initialisation")
+    tip, elbow = ends
     total = float(np.linalg.norm(tip - elbow))
     u = (tip - elbow) / max(total, 1e-9)
-    forearm = INIT_FOREARM_SHARE * total
-    hand_len = INIT_HAND_RATIO * forearm
+    ratio = INIT_HAND_RATIOS[len(INIT_HAND_RATIOS) // 2]
+    forearm = total / (1.0 + TIP_FRACTION * ratio)
     wrist = elbow + forearm * u
-    hand = wrist + hand_len * u
-    return np.stack([elbow, wrist, hand]), LimbModel(forearm, hand_len)
+    return np.stack([elbow, wrist, wrist + ratio * forearm * u]), LimbModel(forearm, ratio * forearm)
 
 
-def refine_initial_pose(images: Sequence[np.ndarray], cameras: Sequence[Camera], start: np.ndarray, model: LimbModel,
-                        config: LimbFitConfig) -> tuple[np.ndarray, LimbModel, list]:
-    """Fit the coarse start on the first frame, lengths free, from a few scaled/shifted variants; keep the best.
+def _elbow_line_search(fitter: "LimbFitter", ev: "FrameEvidence", pose: np.ndarray,
+                       shifts_m: Sequence[float] = tuple(np.arange(-0.06, 0.0601, 0.01))) -> np.ndarray:
+    """The elbow moved along the forearm to where the region separation is best (wrist and hand kept).
 
-    The blob ends the coarse pose comes from sit inside the true ends (a thin
-    finger tip, the sleeve over the elbow), so variants with a longer limb and
-    shifted along its axis are tried; the one whose fitted contour separates
-    the image statistics best wins.
+    The contour's elbow rim is one-sided evidence (a sleeve may cover the
+    elbow), so the forearm's length is set by the region term: a model
+    elbow over the sleeve lowers the limb probability inside the model.
     """
-    loose = LimbFitConfig(**{**config.__dict__, "length_sigma_m": 0.01, "motion_sigma_m": 0.3,
-                             "search_px": (20.0, 16.0, 12.0, 9.0, 7.0, 5.0, 4.0, 3.0, 3.0)})
+    u = _unit(pose[1] - pose[0])
+    cands = np.repeat(pose[None], len(shifts_m), axis=0)
+    cands[:, 0] = pose[0] + np.asarray(shifts_m)[:, None] * u
+    keep_model = fitter.model
+    best, best_s = pose, -np.inf
+    for cand in cands:
+        fitter.model = LimbModel(float(np.linalg.norm(cand[1] - cand[0])), keep_model.hand_length)
+        sc = fitter.score(ev, cand)
+        if sc > best_s:
+            best, best_s = cand, sc
+    fitter.model = keep_model
+    return best
+
+
+def orient_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], start: np.ndarray, config: LimbFitConfig) -> np.ndarray:
+    """The coarse pose or its reverse (elbow and finger tip swapped), whichever fits the first frame better.
+
+    The blob's two ends look alike at this resolution (the palm is nearly as
+    wide as the elbow, a sleeve may narrow the elbow end); the cone model is
+    not symmetric, so the region separation of the two fitted orientations tells them apart.
+    """
+    E, W, H = start
+    total = float(np.linalg.norm(W - E) + TIP_FRACTION * np.linalg.norm(H - W))
+    tip = W + TIP_FRACTION * (H - W)
+    ratio = INIT_HAND_RATIOS[len(INIT_HAND_RATIOS) // 2]
+    forearm = total / (1.0 + TIP_FRACTION * ratio)
+    loose = replace(config, length_sigma_m=0.03, motion_sigma_m=0.3)
+    best = None
+    for elbow, finger in ((E, tip), (tip, E)):
+        u = _unit(finger - elbow)
+        cand = np.stack([elbow, elbow + forearm * u, elbow + (1 + ratio) * forearm * u])
+        fitter = LimbFitter(cameras, LimbModel(forearm, ratio * forearm), loose)
+        pose = fitter.fit(ev, cand, cand, search_px=(16.0, 12.0, 9.0, 7.0, 5.0), fine_px=())
+        s = fitter.score(ev, pose)
+        if best is None or s > best[0]:
+            best = (s, cand)
+    return best[1]
+
+
+def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequence[Camera], start: np.ndarray,
+                        evidence: LimbEvidence, config: LimbFitConfig) -> tuple[np.ndarray, LimbModel]:
+    """Fit the coarse start with free lengths, from variants of the forearm/hand split; fix the lengths.
+
+    For every hand-to-forearm ratio of :data:`INIT_HAND_RATIOS` the coarse
+    pose (same elbow-to-fingertip line) is fitted to the first frames in turn
+    with loose length constraints; the variant whose fits separate the limb
+    probability best wins, and the median lengths of its fits become the
+    model's.  Returns the fitted pose of the first frame and the model.
+    """
+    loose = replace(config, length_sigma_m=0.03, motion_sigma_m=0.3,
+                    search_px=(16.0, 12.0, 9.0, 7.0, 5.0, 4.0, 3.0, 2.0, 2.0))
+    E, W, H = start
+    u = _unit(H - E)
+    total = float(np.linalg.norm(W - E) + TIP_FRACTION * np.linalg.norm(H - W))
+    map_seq = []
+    for views in frames:
+        rois = limb_roi(cameras, [start], config.roi_margin_px + 30)
+        map_seq.append(evidence.frame(views, rois))
+    start = orient_coarse_pose(map_seq[0], cameras, start, config)
     E, W, H = start
     u = _unit(H - E)
     best = None
-    for scale in INIT_SCALES:
-        for shift in INIT_SHIFTS_M:
-            e = E + shift * u - 0.5 * (scale - 1.0) * model.forearm_length * u
-            w = e + scale * model.forearm_length * u
-            h = w + scale * model.hand_length * u
-            m = LimbModel(scale * model.forearm_length, scale * model.hand_length)
-            fitter = LimbFitter(cameras, m, loose)
-            cand = np.stack([e, w, h])
-            fitter.learn_appearance(images, cand)
-            pose = fitter.fit(images, cand, cand)
-            fitter.learn_appearance(images, pose)
-            pose = fitter.fit(images, pose, pose)
-            score = fitter.score(images, pose)
-            if best is None or score > best[0]:
-                best = (score, pose, fitter.appearance)
-    _, pose, appearance = best
-    model = LimbModel(float(np.linalg.norm(pose[1] - pose[0])), float(np.linalg.norm(pose[2] - pose[1])))
-    return pose, model, appearance
+    for ratio in INIT_HAND_RATIOS:
+        forearm = total / (1.0 + TIP_FRACTION * ratio)
+        model = LimbModel(forearm, ratio * forearm)
+        cand = np.stack([E, E + forearm * u, E + (1 + ratio) * forearm * u])
+        fitter = LimbFitter(cameras, model, loose)
+        poses, scores = [], []
+        pose = cand
+        for maps in map_seq:
+            pose = fitter.fit(maps, pose, pose)
+            pose = _elbow_line_search(fitter, maps, pose)
+            fitter.model = LimbModel(float(np.linalg.norm(pose[1] - pose[0])), float(np.linalg.norm(pose[2] - pose[1])))
+            pose = fitter.fit(maps, pose, pose, search_px=(4.0, 3.0))
+            poses.append(pose)
+            scores.append(fitter.score(maps, pose))
+        s = float(np.mean(scores))
+        if best is None or s > best[0]:
+            best = (s, poses)
+    poses = np.stack(best[1])
+    model = LimbModel(float(np.median(np.linalg.norm(poses[:, 1] - poses[:, 0], axis=1))),
+                      float(np.median(np.linalg.norm(poses[:, 2] - poses[:, 1], axis=1))))
+    fitter = LimbFitter(cameras, model, replace(config, motion_sigma_m=0.3))
+    pose = fitter.fit(map_seq[0], poses[0], poses[0])
+    return pose, model
+
+
+def learn_limb_colour(frames: Sequence[np.ndarray], cameras: Sequence[Camera], pose: np.ndarray, model: LimbModel,
+                      skin: SkinColour, min_sum: float) -> SkinColour:
+    """The limb's colour re-learnt from the pixels inside the projected fitted model of all views."""
+    px = []
+    for img, cam in zip(frames, cameras):
+        uv = region_points(model, pose[None], cam, n=6, fractions=(-0.5, -0.25, 0.0, 0.25, 0.5))[0]
+        uv = uv[np.all(np.isfinite(uv), axis=1)]
+        xi = np.clip(np.round(uv).astype(int), 0, [img.shape[1] - 1, img.shape[0] - 1])
+        px.append(img[xi[:, 1], xi[:, 0]].astype(float))
+    return skin.learnt_from(np.concatenate(px), min_sum)
 
 
 def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Sequence[Camera], n_frames: int, *,
                config: Optional[LimbFitConfig] = None, sites: Optional[np.ndarray] = None,
-               progress: Optional[Callable[[int], None]] = None) -> np.ndarray:
+               progress: Optional[Callable[[int], None]] = None, evidence: Optional[LimbEvidence] = None) -> np.ndarray:
     """Elbow, wrist, hand (n_frames, 3, 3) in world metres for a sequence of calibrated multi-view frames.
 
-    ``frame_source(f)`` returns the BGR frames of all views at frame ``f``.
+    ``frame_source(f)`` returns the BGR frames of all views at frame ``f``
+    (random access: the background is learnt from frames spread over the
+    sequence first).  ``sites`` is accepted for the pipeline's interface;
+    the tip end is told from the elbow end by the blob's shape, not by sites.
     """
     cfg = config or LimbFitConfig()
-    start, model = initial_pose(frame_source, cameras, n_frames, cfg, sites)
-    images = grey_views(frame_source(0), cfg.blur_sigma)
-    pose, model, appearance = refine_initial_pose(images, cameras, start, model, cfg)
-    tracker = LimbTracker(cameras, model, pose, cfg)
-    tracker.fitter.appearance = appearance
+    if n_frames < 1:
+        raise ValueError(f"track_limb: n_frames must be >= 1, got {n_frames}")
+    if evidence is None:
+        evidence = LimbEvidence.learn(frame_source, n_frames, cfg)
+    first = list(frame_source(0))
+    coarse, _ = initial_pose(evidence.probability_maps(first), cameras, cfg)
+    init = [first] + [list(frame_source(f)) for f in range(1, min(cfg.init_frames, n_frames))]
+    pose, model = refine_initial_pose(init, cameras, coarse, evidence, cfg)
+    evidence.skin = learn_limb_colour(first, cameras, pose, model, evidence.skin, cfg.min_skin_sum)
+    tracker = LimbTracker(cameras, model, pose, evidence, cfg)
     out = np.full((n_frames, 3, 3), np.nan)
     for f in range(n_frames):
-        images = images if f == 0 else grey_views(frame_source(f), cfg.blur_sigma)
-        out[f] = tracker.step(images)
+        out[f] = tracker.step(first if f == 0 else frame_source(f))
         if progress is not None:
             progress(1)
     return out
