@@ -105,7 +105,7 @@ def test_model_round_trip_gives_identical_results(trained, tmp_path):
     a = model.recognize(pkg)
     b = again.recognize(pkg)
     assert a.model_dump() == b.model_dump()
-    assert json.loads(path.read_text())["model"]["version"] == "actrec.workcell/1"
+    assert json.loads(path.read_text())["model"]["version"] == "actrec.workcell/2"
 
 
 def test_bad_input(trained, tmp_path):

@@ -254,6 +254,58 @@ class MahalanobisKnownClassifier:
         return c
 
 
+class PathKnownClassifier:
+    """Is the motion a known one, judged by the distance to the path the task expects? (Hahn et al. Sec. 3.1-3.2)
+
+    The measured distance ``r`` is that of the wrist (optionally extrapolated
+    along the window's motion) to the nearest *expected path*: the segment
+    from the site of a state the level-2 HMM holds likely to the site of
+    the working action that follows it in the learned cycle (docs/workcell.md).
+    A transfer runs along that segment and a working action stays at its
+    end, so known motion keeps close to it wherever it is between the sites;
+    a disturbance that leaves the site in another direction leaves it at
+    once.  As in :class:`MahalanobisKnownClassifier`, ``m = (r - mean_) /
+    std_`` over the training windows of known motion, reduced by the learned
+    ``margin_`` (its ``quantile`` over those windows), gives
+    ``d_known = exp(-max(0, m - margin_)^2 / 2)``.
+    """
+
+    def __init__(self, quantile: float = 0.99, min_std: float = 0.005):
+        if not 0 <= quantile <= 1:
+            raise ValueError(f"known-path quantile must be in [0, 1], got {quantile}")
+        self.quantile = float(quantile)
+        self.min_std = float(min_std)
+        self.mean_ = 0.0
+        self.std_ = 1.0
+        self.margin_ = 0.0
+
+    def fit(self, path_dist: np.ndarray) -> "PathKnownClassifier":
+        """``path_dist`` (n,): distances of the training windows of known motion to their expected path."""
+        r = np.asarray(path_dist, dtype=float).reshape(-1)
+        if r.size < 2 or not np.all(np.isfinite(r)):
+            raise ValueError(f"path classifier needs >= 2 finite training distances, got {r.size}")
+        self.mean_ = float(r.mean())
+        self.std_ = float(max(r.std(), self.min_std))
+        self.margin_ = max(0.0, float(np.quantile((r - self.mean_) / self.std_, self.quantile)))
+        return self
+
+    def d_known(self, path_dist: np.ndarray) -> np.ndarray:
+        """(n,) values in [0, 1]: the first component of d~_known (Eq. 2) from the path distance."""
+        m = np.maximum(0.0, (np.asarray(path_dist, dtype=float) - self.mean_) / self.std_ - self.margin_)
+        return np.exp(-0.5 * m * m)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"quantile": self.quantile, "min_std": self.min_std, "mean": self.mean_, "std": self.std_, "margin": self.margin_}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "PathKnownClassifier":
+        c = cls(float(d["quantile"]), float(d["min_std"]))
+        c.mean_, c.std_, c.margin_ = float(d["mean"]), float(d["std"]), float(d["margin"])
+        if not c.std_ > 0:
+            raise ValueError(f"path classifier: std must be positive, got {c.std_}")
+        return c
+
+
 def fuse_discriminants(d_trans: np.ndarray, d_known: np.ndarray, d_work: np.ndarray) -> np.ndarray:
     """Hahn et al. Eq. 3 followed by the normalisation to unit length.
 

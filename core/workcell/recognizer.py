@@ -31,8 +31,8 @@ import numpy as np
 from core.formats import Annotations, Event, FormatError, SequencePackage
 from core.recognizer import ParticleSnapshot, Recognizer, WorkcellTrace
 
-from .classifiers import MahalanobisKnownClassifier, PolynomialClassifier, fuse_discriminants, normalise_discriminant
-from .features import MIN_STEP_FOR_DIRECTION, all_windows, site_distances_batch, transfer_features_batch
+from .classifiers import MahalanobisKnownClassifier, PathKnownClassifier, PolynomialClassifier, fuse_discriminants, normalise_discriminant
+from .features import MIN_STEP_FOR_DIRECTION, all_windows, approach_features, segment_distances, site_distances_batch, transfer_features_batch
 from .particle_filter import ParticleParams, PhaseParticleFilter
 from .reference import DEFAULT_TIME_SCALES, ReferenceBank, ReferenceTrajectory
 from .safety import SAFETY, SafetyMonitor, SafetyParams
@@ -40,7 +40,7 @@ from .segments import SegmentExtractor
 from .smoothing import KalmanParams, WristSmoother, smooth_track
 from .task import NON_WORKING, TRANSFER, UNKNOWN, TaskState, build_states, cycle_positions, learn_cycle, site_action_sequence
 
-MODEL_VERSION = "actrec.workcell/1"
+MODEL_VERSION = "actrec.workcell/2"
 NOT_TRANSFER = "no_transfer"
 
 
@@ -55,8 +55,18 @@ class WorkcellParams:
     of the reference bank; ``time_scales``: temporal scalings of the
     references (-20 % .. +20 %); ``known_quantile``: share of the training's
     known motion the Mahalanobis classifier must accept (sets its margin);
-    ``known_distance``: the distance it tests, ``current`` (the wrist now) or
-    ``window_min`` (the window minimum, like the working-action features);
+    ``known_distance``: the distance it tests, ``path`` (the wrist to the
+    nearest path the HMM expects: site of a likely state -> next site of
+    the cycle), ``current`` (the wrist to the winner site now),
+    ``window_min`` (the window minimum, like the working-action features)
+    or ``displacement`` (3D offset from the winner site);
+    ``path_lookahead``: the path test measures the wrist extrapolated by this
+    share of the window's displacement; ``expected_share``: states whose
+    likelihood is at least this share of the largest count as expected;
+    ``approach_quantile``: the approach return fires when a window moves
+    towards a site at least as much and as straight as this share of the
+    training transfers' windows did; ``approach_frames`` such windows in a
+    row return (0: off);
     ``weight_floor``: added to every observation probability so no state
     dies out entirely; ``min_discriminant``: particles of a state whose class
     discriminant is below it skip the LDT matching (their weight could not
@@ -73,7 +83,11 @@ class WorkcellParams:
     phase_bins: int = 24
     time_scales: tuple[float, ...] = DEFAULT_TIME_SCALES
     known_quantile: float = 0.99
-    known_distance: str = "current"
+    known_distance: str = "path"
+    path_lookahead: float = 0.0
+    expected_share: float = 0.2
+    approach_quantile: float = 0.1
+    approach_frames: int = 1
     weight_floor: float = 1e-4
     min_discriminant: float = 0.01
     horn_squarings: int = 5
@@ -103,8 +117,14 @@ class WorkcellParams:
             raise ValueError(f"window size W must be in 3..63 frames, got {self.W}")
         if not self.eps > 0:
             raise ValueError(f"LDT threshold eps must be positive, got {self.eps}")
-        if self.known_distance not in ("current", "window_min", "displacement"):
-            raise ValueError(f"known_distance must be 'current', 'window_min' or 'displacement', got {self.known_distance!r}")
+        if self.known_distance not in ("path", "current", "window_min", "displacement"):
+            raise ValueError(f"known_distance must be 'path', 'current', 'window_min' or 'displacement', got {self.known_distance!r}")
+        if not 0 < self.expected_share <= 1:
+            raise ValueError(f"expected_share must be in (0, 1], got {self.expected_share}")
+        if not 0 <= self.approach_quantile <= 1:
+            raise ValueError(f"approach_quantile must be in [0, 1], got {self.approach_quantile}")
+        if self.approach_frames < 0:
+            raise ValueError(f"approach_frames must be >= 0, got {self.approach_frames}")
         if not self.time_scales or any(not s > 0 for s in self.time_scales):
             raise ValueError(f"time_scales must be positive factors, got {self.time_scales}")
         # the sub-parameter objects validate the rest
@@ -119,7 +139,7 @@ class WorkcellParams:
         return KalmanParams(self.measurement_std, self.accel_std, max_gap=int(self.W))
 
     def safety_params(self) -> SafetyParams:
-        return SafetyParams(self.enter_unknown, self.exit_unknown, self.match_floor, int(self.enter_frames), int(self.exit_frames))
+        return SafetyParams(self.enter_unknown, self.exit_unknown, self.match_floor, int(self.enter_frames), int(self.exit_frames), int(self.approach_frames))
 
     def updated(self, **overrides: Any) -> "WorkcellParams":
         known = {f.name for f in fields(self)}
@@ -223,6 +243,9 @@ class WorkcellRecognizer(Recognizer):
         self.transfer_clf_ = PolynomialClassifier()
         self.work_clf_ = PolynomialClassifier()
         self.known_clf_ = MahalanobisKnownClassifier()
+        self.path_clf_ = PathKnownClassifier()
+        self.approach_progress_: float = math.inf  # metres a window must close in on a site
+        self.approach_heading_: float = 1.0  # cosine its displacement must keep towards it
         self.states_: list[TaskState] = []
         self.durations_s_: np.ndarray = np.zeros(0)
         self.references_: list[list[ReferenceTrajectory]] = []
@@ -345,7 +368,74 @@ class WorkcellRecognizer(Recognizer):
             raise ValueError(f"no usable reference trajectory (fully tracked labeled segment) for state(s) {', '.join(empty)}")
         self.references_ = refs
         self.durations_s_ = np.array([float(np.mean(d)) for d in durations])
+        self._fit_path_and_approach(seg_lists, cfg)
         return self
+
+    def _fit_path_and_approach(self, seg_lists: list, cfg: "WorkcellParams") -> None:
+        """The path test's statistics and the approach-return thresholds, from the labelled training windows.
+
+        Every window whose last frame is labelled known motion (a working
+        action or a transfer of cycle step k) is measured against its
+        expected path, the segment from site(k) to site(k + 1); the windows
+        at least half inside a transfer give the approach thresholds: the
+        ``approach_quantile`` of how much they closed in on the transfer's
+        target and of the cosine between their motion and its direction.
+        """
+        W = cfg.W
+        cycle_sites = self._cycle_sites()
+        n_steps = len(cycle_sites)
+        path_d, progress, heading = [], [], []
+        for pkg, track, assigned in seg_lists:
+            sites = _site_array(pkg, self.sites_)
+            T = track.shape[0]
+            step = np.full(T, -1)
+            in_transfer = np.zeros(T, dtype=bool)
+            for lab, action, k in assigned:
+                step[lab.start_frame : min(lab.end_frame, T - 1) + 1] = k
+                if action == TRANSFER:
+                    in_transfer[lab.start_frame : min(lab.end_frame, T - 1) + 1] = True
+            wins = all_windows(track, W)
+            ok = np.all(np.isfinite(wins), axis=(1, 2)) & (step[W - 1 :] >= 0)
+            k = step[W - 1 :][ok]
+            origin = sites[cycle_sites[k]]
+            target = sites[cycle_sites[(k + 1) % n_steps]]
+            pts = self._path_points(wins[ok], cfg)
+            rel = pts - origin
+            chord = target - origin
+            s_ = np.clip(np.einsum("nk,nk->n", rel, chord) / np.maximum(np.einsum("nk,nk->n", chord, chord), 1e-12), 0.0, 1.0)
+            path_d.append(np.linalg.norm(rel - s_[:, None] * chord, axis=1))
+            # transfer windows: at least half the window inside the transfer that ends at the target
+            share = np.lib.stride_tricks.sliding_window_view(in_transfer, W).sum(axis=1)[ok]
+            tw = in_transfer[W - 1 :][ok] & (share >= W // 2)
+            if np.any(tw):
+                prog, head = approach_features(wins[ok][tw], sites)
+                j = cycle_sites[(k[tw] + 1) % n_steps]
+                rows = np.arange(len(j))
+                progress.append(prog[rows, j])
+                heading.append(head[rows, j])
+        self.path_clf_ = PathKnownClassifier(cfg.known_quantile).fit(np.concatenate(path_d))
+        if progress:
+            self.approach_progress_ = float(np.quantile(np.concatenate(progress), cfg.approach_quantile))
+            self.approach_heading_ = float(np.quantile(np.concatenate(heading), cfg.approach_quantile))
+
+    def _cycle_sites(self) -> np.ndarray:
+        """Index into ``sites_`` of the working action at each cycle step."""
+        steps = {s.step: self.sites_.index(s.action) for s in self.states_ if s.action != TRANSFER}
+        return np.array([steps[k] for k in range(len(steps))], dtype=np.int64)
+
+    def _state_paths(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per HMM state the expected path: indices (into ``sites_``) of its site and of the next site of the cycle."""
+        cycle_sites = self._cycle_sites()
+        step = np.array([s.step for s in self.states_], dtype=np.int64)
+        return cycle_sites[step], cycle_sites[(step + 1) % len(cycle_sites)]
+
+    @staticmethod
+    def _path_points(windows: np.ndarray, cfg: "WorkcellParams") -> np.ndarray:
+        """The point the path test measures per window: the wrist now, extrapolated by ``path_lookahead`` of the window's motion."""
+        last = windows[:, -1, :]
+        if cfg.path_lookahead:
+            return last + cfg.path_lookahead * (last - windows[:, 0, :])
+        return last
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
@@ -359,6 +449,8 @@ class WorkcellRecognizer(Recognizer):
             "transfer_classifier": self.transfer_clf_.to_dict(),
             "work_classifier": self.work_clf_.to_dict(),
             "known_classifier": self.known_clf_.to_dict(),
+            "path_classifier": self.path_clf_.to_dict(),
+            "approach": {"progress": self.approach_progress_, "heading": self.approach_heading_},
             "states": [
                 {
                     "name": s.name,
@@ -374,7 +466,7 @@ class WorkcellRecognizer(Recognizer):
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "WorkcellRecognizer":
         if data.get("version") != MODEL_VERSION:
-            raise ValueError(f"workcell model version {data.get('version')!r} is not {MODEL_VERSION!r}")
+            raise ValueError(f"workcell model version {data.get('version')!r} is not {MODEL_VERSION!r}; retrain it with actrec train workcell")
         params = WorkcellParams().updated(**data.get("params", {}))
         self = cls(params)
         self.sites_ = [str(s) for s in data["sites"]]
@@ -382,6 +474,9 @@ class WorkcellRecognizer(Recognizer):
         self.transfer_clf_ = PolynomialClassifier.from_dict(data["transfer_classifier"])
         self.work_clf_ = PolynomialClassifier.from_dict(data["work_classifier"])
         self.known_clf_ = MahalanobisKnownClassifier.from_dict(data["known_classifier"])
+        self.path_clf_ = PathKnownClassifier.from_dict(data["path_classifier"])
+        self.approach_progress_ = float(data["approach"]["progress"])
+        self.approach_heading_ = float(data["approach"]["heading"])
         if self.work_clf_.classes_ != self.sites_:
             raise ValueError("work classifier classes do not match the model's sites")
         self.states_, self.references_, durations = [], [], []
@@ -413,14 +508,31 @@ class WorkcellRecognizer(Recognizer):
         """The components of d_output (Eq. 3): unknown, transfer, then one per site."""
         return [UNKNOWN, TRANSFER] + self.sites_
 
-    def discriminants(self, windows: np.ndarray, sites: np.ndarray) -> np.ndarray:
-        """Hahn et al. Eq. 2-3 for n windows (n, W, 3): the normalised d~_output (n, 2 + S)."""
+    def discriminants(self, windows: np.ndarray, sites: np.ndarray, expected: Optional[np.ndarray] = None) -> np.ndarray:
+        """Hahn et al. Eq. 2-3 for n windows (n, W, 3): the normalised d~_output (n, 2 + S).
+
+        ``expected`` (boolean per HMM state) selects the expected paths of
+        the path test (default: every state's path).
+        """
         tf = transfer_features_batch(windows)
         sd = site_distances_batch(windows, sites)
         d_trans = self.transfer_clf_.predict_normalised(tf)[:, 0]
         d_work = self.work_clf_.predict_normalised(sd)
-        d_known = self.known_clf_.d_known(d_work, self._measured_distances(windows, sites, sd, self.params))
+        if self.params.known_distance == "path":
+            origins, targets = self._expected_segments(sites, expected)
+            r = segment_distances(self._path_points(windows, self.params), origins, targets).min(axis=1)
+            d_known = self.path_clf_.d_known(r)
+        else:
+            d_known = self.known_clf_.d_known(d_work, self._measured_distances(windows, sites, sd, self.params))
         return fuse_discriminants(d_trans, d_known, d_work)
+
+    def _expected_segments(self, sites: np.ndarray, expected: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
+        """Start and end points (m, 3) of the expected paths: of the states marked in ``expected`` (all if None), each pair once."""
+        origin, target = self._state_paths()
+        if expected is not None:
+            origin, target = origin[expected], target[expected]
+        pairs = np.unique(np.stack([origin, target], axis=1), axis=0)
+        return sites[pairs[:, 0]], sites[pairs[:, 1]]
 
     @staticmethod
     def _measured_distances(windows: np.ndarray, sites: np.ndarray, window_min: np.ndarray, cfg: WorkcellParams) -> np.ndarray:
@@ -432,8 +544,11 @@ class WorkcellRecognizer(Recognizer):
             return disp
         return np.linalg.norm(disp, axis=2)
 
-    def discriminants_one(self, window: np.ndarray, sites: np.ndarray) -> np.ndarray:
-        """:meth:`discriminants` of a single window (W, 3), written for the per-frame path (same numbers)."""
+    def discriminants_one(self, window: np.ndarray, sites: np.ndarray, segments: Optional[tuple[np.ndarray, np.ndarray]] = None) -> np.ndarray:
+        """:meth:`discriminants` of a single window (W, 3), written for the per-frame path (same numbers).
+
+        ``segments``: start and end points of the expected paths (path test; default all).
+        """
         steps = window[1:] - window[:-1]
         lengths = np.sqrt(np.einsum("ij,ij->i", steps, steps))
         a, b, la, lb = steps[:-1], steps[1:], lengths[:-1], lengths[1:]
@@ -448,7 +563,17 @@ class WorkcellRecognizer(Recognizer):
         k = int(np.argmax(d_work))
         known = self.known_clf_
         mode = self.params.known_distance
-        if mode == "displacement":
+        if mode == "path":
+            a, b = segments if segments is not None else self._expected_segments(sites)
+            point = window[-1] + self.params.path_lookahead * (window[-1] - window[0])
+            chord = b - a
+            rel = point - a
+            u = np.clip(np.einsum("mk,mk->m", rel, chord) / np.maximum(np.einsum("mk,mk->m", chord, chord), 1e-12), 0.0, 1.0)
+            off = rel - u[:, None] * chord
+            r = float(np.sqrt(np.einsum("mk,mk->m", off, off).min()))
+            path = self.path_clf_
+            m = max(0.0, (r - path.mean_) / path.std_ - path.margin_)
+        elif mode == "displacement":
             dx = window[-1] - sites[k] - known.mean_[k]
             m = max(0.0, float(np.sqrt(dx @ known.icov_[k] @ dx)) - known.margin_)
         else:
@@ -491,6 +616,10 @@ class WorkcellRecognizer(Recognizer):
         # action_names index of each state's class (transfer = 0, sites follow)
         action_of_state = class_of_state - 1
         G = bank.G
+        path_origin, path_target = self._state_paths()
+        path_origin, path_target = sites[path_origin], sites[path_target]
+        expected = np.ones(len(self.states_), dtype=bool)  # before any evidence every state is expected
+        approach_on = cfg.approach_frames > 0 and math.isfinite(self.approach_progress_)
         buf: deque = deque(maxlen=W)
         best_match = [0.0]  # level-2 matching quality of the frame, set by the observation model
         T = package.meta.frame_count
@@ -502,9 +631,13 @@ class WorkcellRecognizer(Recognizer):
             window = np.array(buf) if len(buf) == W and all(b is not None for b in buf) else None
             d_out: Optional[np.ndarray] = None
             quality: Optional[float] = None
+            approach = False
             if window is not None:
-                d_out = self.discriminants_one(window, sites)
+                segs = (path_origin[expected], path_target[expected]) if cfg.known_distance == "path" else None
+                d_out = self.discriminants_one(window, sites, segs)
                 d_state = d_out[class_of_state]
+                if approach_on:
+                    approach = self._approaches_a_site(window, sites)
 
                 def observation(state: np.ndarray, phase: np.ndarray) -> np.ndarray:
                     obs, best_match[0] = observation_probability(bank, window, state, phase, d_state, cfg)
@@ -515,8 +648,9 @@ class WorkcellRecognizer(Recognizer):
             else:
                 pf.step(None, predict_only=True)
             state_lik = pf.state_likelihood()
+            expected = state_lik >= cfg.expected_share * state_lik.max()
             action_lik = np.bincount(action_of_state, weights=state_lik, minlength=len(action_names))
-            mode, events = safety.step(t, None if d_out is None else float(d_out[0]), quality, lost)
+            mode, events = safety.step(t, None if d_out is None else float(d_out[0]), quality, lost, approach)
             action_dict = {a: float(action_lik[i]) for i, a in enumerate(action_names)}
             elapsed = self._elapsed(pf, action_of_state, durations_frames, len(action_names), action_names) if cfg.backdate else {}
             events = events + segments.step(t, action_dict if window is not None else {}, mode == SAFETY, elapsed, safety.start_frame)
@@ -537,6 +671,24 @@ class WorkcellRecognizer(Recognizer):
                 action_likelihood=action_dict,
                 mode=mode,
             )
+
+    def _approaches_a_site(self, window: np.ndarray, sites: np.ndarray) -> bool:
+        """Does the window close in on some site as a transfer does? (the fast return from safety mode)
+
+        True when, over the window, the wrist's distance to a site fell by at
+        least ``approach_progress_`` while its displacement kept within
+        ``acos(approach_heading_)`` of the direction to that site (both learned
+        from the training transfers, :meth:`_fit_path_and_approach`).
+        """
+        first, last = window[0], window[-1]
+        to_site = sites - first
+        r0 = np.sqrt(np.einsum("sk,sk->s", to_site, to_site))
+        rest = sites - last
+        r1 = np.sqrt(np.einsum("sk,sk->s", rest, rest))
+        disp = last - first
+        norm = math.sqrt(float(disp @ disp))
+        heading = (to_site @ disp) / np.maximum(r0 * norm, 1e-12)
+        return bool(np.any((r0 - r1 >= self.approach_progress_) & (heading >= self.approach_heading_)))
 
     @staticmethod
     def _elapsed(pf: PhaseParticleFilter, action_of_state: np.ndarray, durations_frames: np.ndarray, n_actions: int, action_names: list[str]) -> dict[str, float]:

@@ -14,6 +14,14 @@ them); ``exit_frames`` consecutive clear frames (``d~_unknown < exit_unknown``
 and the match above the floor) return to the regular mode.  The hysteresis
 keeps single noisy frames from toggling the mode.  Each safety episode is
 emitted as a ``mode`` event (formats.md §3) when it ends.
+
+Faster return: "it returns to the regular mode as soon as the working
+actions are continued."  A worker going back to work heads for a site, so
+a window that closes in on a site as the training transfers do (the
+recogniser's *approach* test) is known motion already, before the wrist is
+back inside the envelope the Mahalanobis test knows: ``approach_frames``
+such frames in a row return (0: off), and an approaching window is no
+evidence of unknown motion in regular mode either.
 """
 
 from __future__ import annotations
@@ -34,12 +42,15 @@ class SafetyParams:
     match_floor: float = 0.0
     enter_frames: int = 2
     exit_frames: int = 3
+    approach_frames: int = 0
 
     def __post_init__(self) -> None:
         if not 0 <= self.exit_unknown <= self.enter_unknown <= 1:
             raise ValueError(f"need 0 <= exit_unknown <= enter_unknown <= 1, got {self.exit_unknown}, {self.enter_unknown}")
         if self.enter_frames < 1 or self.exit_frames < 1:
             raise ValueError("enter_frames and exit_frames must be >= 1")
+        if self.approach_frames < 0:
+            raise ValueError(f"approach_frames must be >= 0, got {self.approach_frames}")
 
 
 class SafetyMonitor:
@@ -50,17 +61,22 @@ class SafetyMonitor:
         self.mode = REGULAR
         self._run = 0  # consecutive frames arguing for the other mode
         self._run_start = 0
+        self._approach_run = 0
         self.start_frame: Optional[int] = None
 
-    def step(self, frame: int, d_unknown: Optional[float], match_quality: Optional[float], lost: bool = False) -> tuple[str, list[Event]]:
+    def step(
+        self, frame: int, d_unknown: Optional[float], match_quality: Optional[float], lost: bool = False, approach: bool = False
+    ) -> tuple[str, list[Event]]:
+        """One frame's decision; ``approach``: the window heads for a site like a transfer (faster return)."""
         p = self.params
         events: list[Event] = []
+        approach = bool(approach) and p.approach_frames > 0 and not lost
         if d_unknown is None:  # no window yet (start of the sequence): only a lost hand is evidence
             evidence = lost
             clear = False
         else:
             bad_match = match_quality is not None and match_quality < p.match_floor
-            evidence = lost or d_unknown >= p.enter_unknown or bad_match
+            evidence = lost or ((d_unknown >= p.enter_unknown or bad_match) and not approach)
             clear = (not lost) and d_unknown < p.exit_unknown and not bad_match
         if self.mode == REGULAR:
             if evidence:
@@ -78,13 +94,20 @@ class SafetyMonitor:
                 if self._run == 0:
                     self._run_start = frame
                 self._run += 1
-                if self._run >= p.exit_frames:
-                    events.append(Event(layer="mode", label=SAFETY, start_frame=self.start_frame, end_frame=max(self.start_frame, self._run_start - 1)))
-                    self.mode = REGULAR
-                    self.start_frame = None
-                    self._run = 0
             else:
                 self._run = 0
+            self._approach_run = self._approach_run + 1 if approach else 0
+            back = None
+            if self._run >= p.exit_frames:
+                back = self._run_start
+            if p.approach_frames and self._approach_run >= p.approach_frames:
+                back = min(back if back is not None else frame, frame - self._approach_run + 1)
+            if back is not None:
+                events.append(Event(layer="mode", label=SAFETY, start_frame=self.start_frame, end_frame=max(self.start_frame, back - 1)))
+                self.mode = REGULAR
+                self.start_frame = None
+                self._run = 0
+                self._approach_run = 0
         return self.mode, events
 
     def finish(self, last_frame: int) -> list[Event]:
