@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 from core.formats import Annotations, FormatError, write_result
+from core.video import VideoError
 
 from .rerun_sink import RunCancelled, RunRecorder, WebViewer, record_run
 from .store import BadUpload, DataStore, NotFound, StoreError, vocabulary_of
@@ -272,13 +273,7 @@ class RunService:
         self.store.write_run(run_id, record)
         pkg = self.store.package(record["sequence"])
         if not pkg.has_observations:
-            try:
-                from core.vision.pipeline import detect_observations
-            except ImportError:
-                raise StoreError("this package has video but no observations, and the vision front end (core.vision.pipeline) is not available", status=501) from None
-            job.message = "detecting the hand in the video"
-            job.emit("progress", progress=0.0, frame=0, total=pkg.meta.frame_count, message=job.message)
-            pkg = detect_observations(pkg)
+            pkg = detect_with_progress(job, pkg)
         model = self.store.model(record["model"])
         gt = self.store.annotations(record["sequence"])
         total = pkg.meta.frame_count
@@ -295,8 +290,8 @@ class RunService:
             job.progress = (trace.frame + 1) / total
             if now - last[0] >= PROGRESS_EVERY_S or trace.frame + 1 >= total:
                 last[0] = now
-                job.message = f"frame {trace.frame + 1} of {total}"
-                job.emit("progress", progress=job.progress, frame=trace.frame + 1, total=total, events=events_seen[0])
+                job.message = f"recognising: frame {trace.frame + 1} of {total}"
+                job.emit("progress", stage="recognise", progress=job.progress, frame=trace.frame + 1, total=total, events=events_seen[0], message=job.message)
 
         result = record_run(
             model,
@@ -379,9 +374,7 @@ class RunService:
             fitted = []
             for pkg, ann in samples:
                 if not pkg.has_observations:
-                    from core.vision.pipeline import detect_observations
-
-                    pkg = detect_observations(pkg)
+                    pkg = detect_with_progress(job, pkg)
                 fitted.append((pkg, ann))
             model = cls.fit(fitted, camera=camera, **params)
             vocab: dict = {}
@@ -393,6 +386,73 @@ class RunService:
             job.message = f"model {name!r} trained on {len(samples)} sequences"
 
         return self.jobs.submit(job, work)
+
+
+def _detect_observations(pipeline, pkg, on_unit: Callable[[int], None]):
+    """``core.vision.pipeline.detect_observations`` with a progress callback (one call per frame and camera).
+
+    Until ``detect_observations`` takes ``progress`` itself, this composes the
+    same public steps (``open_camera_videos``, ``detect_tabletop`` /
+    ``detect_workcell``) so a long detection can report how far it is.
+    """
+    import inspect
+    from dataclasses import replace
+
+    if "progress" in inspect.signature(pipeline.detect_observations).parameters:
+        return pipeline.detect_observations(pkg, progress=on_unit)
+    sources = pipeline.open_camera_videos(pkg)
+    try:
+        meta = pkg.meta.model_copy(deep=True)
+        if pkg.scenario == "tabletop":
+            hand, objects = pipeline.detect_tabletop(pkg, sources, progress=on_unit)
+            meta.hand = meta.hand or "hand2d.csv"
+            if objects is not None:
+                meta.objects = meta.objects or "objects.csv"
+            return replace(pkg, meta=meta, hand=hand, objects=objects if objects is not None else pkg.objects)
+        limb = pipeline.detect_workcell(pkg, sources, progress=on_unit)
+        meta.limb = meta.limb or "limb3d.csv"
+        return replace(pkg, meta=meta, limb=limb)
+    finally:
+        for s in sources.values():
+            s.close()
+
+
+def detect_with_progress(job: Job, pkg):
+    """Detect a video-only package's observations (core.vision), reporting stage ``detect`` progress on ``job``.
+
+    A detection failure becomes a :class:`StoreError` whose message names the
+    package's files by their names in the package, not the server's paths.
+    """
+    try:
+        from core.vision import pipeline
+    except ImportError:
+        raise StoreError(f"{pkg.id} has video but no observations, and the vision front end (core.vision.pipeline) is not available in this installation", status=501) from None
+    tabletop = pkg.scenario == "tabletop"
+    units = max(1, pkg.meta.frame_count * (len(pkg.meta.cameras) if tabletop else 1))
+    what = "the hand and the objects" if tabletop else "the hand-forearm pose"
+    done, last = [0], [0.0]
+
+    def report(force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - last[0] >= PROGRESS_EVERY_S or done[0] >= units:
+            last[0] = now
+            job.progress = min(1.0, done[0] / units)
+            job.message = f"detecting {what} in the video of {pkg.id}: {done[0]} of {units} {'camera frames' if tabletop else 'frames'}"
+            job.emit("progress", stage="detect", progress=job.progress, frame=done[0], total=units, message=job.message)
+
+    def on_unit(n: int = 1) -> None:
+        if job.cancel_requested.is_set():
+            raise RunCancelled()
+        done[0] += int(n)
+        report()
+
+    report(force=True)
+    try:
+        return _detect_observations(pipeline, pkg, on_unit)
+    except (FormatError, VideoError) as e:
+        root = str(pkg.root)
+        msg = str(e).replace(root + "/", "").replace(root, pkg.id)
+        raise StoreError(f"detection in the video failed: {msg}", status=422) from None
 
 
 def _coerce_like(default: Any, value: Any, name: str) -> Any:

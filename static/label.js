@@ -66,6 +66,7 @@ function updateReadout() {
 let playTimer = null;
 function play() {
   if (S.playing) return;
+  if (S.frame >= S.n - 1) show(0);
   S.playing = true;
   $('b-play').textContent = '⏸';
   let t0 = performance.now(), f0 = S.frame;
@@ -93,10 +94,12 @@ function step(df) { pause(); show(S.frame + df); }
 
 function snapshot() { return JSON.stringify(S.labels); }
 function change(fn) {
-  S.undo.push(snapshot());
+  const before = snapshot();
+  fn();
+  if (snapshot() === before) { renderTimeline(); return; } // no-op (e.g. relabel to the same label): no undo step
+  S.undo.push(before);
   if (S.undo.length > 500) S.undo.shift();
   S.redo = [];
-  fn();
   afterChange();
 }
 function afterChange() {
@@ -130,10 +133,11 @@ function markEnd() {
   const start = S.pendingStart === null ? S.frame : S.pendingStart;
   const lab = { id: newId(), layer: S.layer, label: entry.label, start_frame: Math.min(start, S.frame), end_frame: Math.max(start, S.frame) };
   if (S.layer === 'primitive') lab.object = entry.object || entry.label;
-  change(() => { S.labels.push(lab); });
+  // not selected: the next s / e start the next segment rather than move this one's edges
+  S.selected = null;
   S.pendingStart = null;
-  S.selected = lab.id;
-  renderTimeline();
+  change(() => { S.labels.push(lab); });
+  document.body.dataset.lastCreated = lab.id;
 }
 function pickLabel(i) {
   const v = S.vocab[S.layer] || [];
@@ -173,6 +177,7 @@ async function save(force = false) {
     S.savedJson = snapshot();
     afterChange();
     flash(`Saved revision ${res.revision}.`, 'ok');
+    return true;
   } catch (err) {
     if (err instanceof ApiError && err.status === 409 && err.current) {
       const cur = err.current;
@@ -183,7 +188,16 @@ async function save(force = false) {
     } else {
       flash(`Not saved: ${err.message}`, 'error');
     }
+    return false;
   }
+}
+
+async function exportClick(e) {
+  if (!isDirty()) return;
+  e.preventDefault();
+  const href = e.currentTarget.href;
+  if (!confirm('The export holds the saved labels, not your unsaved changes. Save first, then export?')) { location.href = href; return; }
+  if (await save()) location.href = href;
 }
 
 function stripNulls(l) { const o = {}; for (const [k, v] of Object.entries(l)) if (v !== null && v !== undefined) o[k] = v; return o; }
@@ -195,6 +209,8 @@ async function importFile(file) {
     const text = await file.text();
     const res = await api('POST', `/api/sequences/${encodeURIComponent(seqId)}/annotations/import?format=${format}&revision=${S.revision}`, text, { headers: { 'Content-Type': 'text/plain' } });
     S.revision = res.revision; S.labels = res.labels.map(stripNulls); S.savedJson = snapshot(); S.undo = []; S.redo = [];
+    offerUsedLabels();
+    renderPalette();
     afterChange();
     flash(`Imported ${res.labels.length} labels (revision ${res.revision}).`, 'ok');
   } catch (err) { flash(`Import refused: ${err.message}`, 'error'); }
@@ -204,7 +220,7 @@ async function importFile(file) {
 
 function renderPalette() {
   const v = S.vocab[S.layer] || [];
-  const layerSel = el('select', { id: 'layer-select', onchange: (e) => { S.layer = e.target.value; S.current = 0; renderPalette(); } },
+  const layerSel = el('select', { id: 'layer-select', onchange: (e) => { S.layer = e.target.value; S.current = 0; renderPalette(); } }, // re-rendered: focus goes back to the page
     LAYERS_OF[S.seq.scenario].map((l) => el('option', { value: l, selected: l === S.layer }, l)));
   const chips = v.map((entry, i) => el('span', { class: `chip${i === S.current ? ' active' : ''}`, dataset: { index: i, name: entryName(entry) }, style: `border-color:${colorFor(entryName(entry))}`, onclick: () => pickLabel(i) },
     i < 10 ? el('b', {}, (i + 1) % 10) : null, entryName(entry)));
@@ -224,6 +240,13 @@ function renderPalette() {
   $('palette').replaceChildren(el('span', {}, 'layer '), layerSel, ...chips, add,
     el('span', { class: 'muted' }, S.vocabSource ? ` suggestions from ${S.vocabSource}` : ''));
 }
+function offerUsedLabels() { // labels already used are offered in the palette too
+  for (const l of S.labels) {
+    const list = (S.vocab[l.layer] = S.vocab[l.layer] || []);
+    const entry = l.object ? { label: l.label, object: l.object } : { label: l.label };
+    if (!list.some((x) => x.label === entry.label && x.object === entry.object)) list.push(entry);
+  }
+}
 function entryName(e) { return e.object && e.object !== e.label ? `${e.label} ${e.object}` : e.label; }
 function labName(l) { return l.object ? `${l.label} ${l.object}` : l.label; }
 
@@ -242,12 +265,44 @@ function lane(name, cls, layerKey) {
   return [el('div', { class: `lane ${cls}` }, el('div', { class: 'lane-name', title: name }, name), track), track];
 }
 
+// Rows for overlapping segments: each label goes to the first row where it overlaps nothing (greedy interval packing).
+function packRows(items, startOf, endOf) {
+  const ends = [];
+  const rowOf = new Map();
+  for (const it of [...items].sort((a, b) => startOf(a) - startOf(b) || endOf(a) - endOf(b))) {
+    let r = ends.findIndex((e) => e < startOf(it));
+    if (r < 0) { r = ends.length; ends.push(-1); }
+    ends[r] = endOf(it);
+    rowOf.set(it, r);
+  }
+  return [rowOf, Math.max(1, ends.length)];
+}
+
+function ruler() {
+  const track = el('div', { class: 'track ruler' });
+  const seconds = S.n / S.fps;
+  const stepS = [1, 2, 5, 10, 15, 30, 60, 120, 300].find((s) => seconds / s <= 24) || 600;
+  for (let t = 0; t * S.fps < S.n; t += stepS) {
+    const f = Math.round(t * S.fps);
+    track.append(el('div', { class: 'tick-mark', style: `left:${pct(f)}` }, `${t} s`));
+  }
+  track.addEventListener('pointerdown', (e) => {
+    const r = track.getBoundingClientRect();
+    pause();
+    show(Math.floor(((e.clientX - r.left) / r.width) * S.n));
+  });
+  return el('div', { class: 'lane ruler-lane' }, el('div', { class: 'lane-name' }, `frame 0 … ${S.n - 1}`), track);
+}
+
 function renderTimeline() {
   const tl = $('timeline');
-  const rows = [];
+  const rows = [ruler()];
   for (const layer of LAYERS_OF[S.seq.scenario]) {
     const [row, track] = lane(`truth · ${layer}`, 'truth', `truth-${layer}`);
-    for (const l of S.labels.filter((x) => x.layer === layer)) track.append(segment(l));
+    const mine = S.labels.filter((x) => x.layer === layer);
+    const [rowOf, nRows] = packRows(mine, (l) => l.start_frame, (l) => l.end_frame);
+    row.style.setProperty('--rows', nRows);
+    for (const l of mine) { const s = segment(l); s.style.setProperty('--row', rowOf.get(l)); track.append(s); }
     if (layer === S.layer && S.pendingStart !== null) {
       const a = Math.min(S.pendingStart, S.frame), b = Math.max(S.pendingStart, S.frame);
       track.append(el('div', { class: 'pending', style: `left:${pct(a)};width:${pct(b - a + 1)}` }));
@@ -258,13 +313,16 @@ function renderTimeline() {
     const layers = [...new Set(S.runEvents.map((e) => e.layer))];
     for (const layer of (layers.length ? layers : LAYERS_OF[S.seq.scenario])) {
       const [row, track] = lane(`run · ${layer}`, 'run', `run-${layer}`);
-      for (const ev of S.runEvents.filter((x) => x.layer === layer)) {
+      const evs = S.runEvents.filter((x) => x.layer === layer);
+      const [rowOf, nRows] = packRows(evs, (ev) => (ev.layer === 'primitive' ? ev.frame : ev.start_frame), (ev) => (ev.layer === 'primitive' ? ev.frame : ev.end_frame));
+      if (layer !== 'primitive') row.style.setProperty('--rows', nRows);
+      for (const ev of evs) {
         const name = ev.label === null || ev.label === undefined ? '(rejected)' : labName(ev);
         if (ev.layer === 'primitive') {
           track.append(el('div', { class: 'tick', title: `${name} @ ${ev.frame}`, style: `left:${pct(ev.frame)};background:${colorFor(name)}` }),
             el('div', { class: 'tick-label', style: `left:${pct(ev.frame)}` }, name));
         } else {
-          track.append(el('div', { class: 'seg run-seg', title: `${name} ${ev.start_frame}–${ev.end_frame}`, style: `left:${pct(ev.start_frame)};width:${pct(ev.end_frame - ev.start_frame + 1)};background:${colorFor(name)}` }, name));
+          track.append(el('div', { class: 'seg run-seg', title: `${name} ${ev.start_frame}–${ev.end_frame}`, style: `left:${pct(ev.start_frame)};width:${pct(ev.end_frame - ev.start_frame + 1)};background:${colorFor(name)};--row:${rowOf.get(ev)}` }, name));
         }
       }
       rows.push(row);
@@ -290,6 +348,7 @@ function segment(l) {
     const track = seg.parentElement;
     const r = track.getBoundingClientRect();
     const before = snapshot();
+    seg.classList.add('selected');
     seg.setPointerCapture(e.pointerId);
     const move = (m) => {
       const f = Math.max(0, Math.min(S.n - 1, Math.floor(((m.clientX - r.left) / r.width) * S.n)));
@@ -313,6 +372,7 @@ function segment(l) {
 function drawPlayhead() {
   const track = document.querySelector('#timeline .track');
   const head = $('playhead');
+  head.style.height = `${$('timeline').getBoundingClientRect().height}px`;
   if (!track) return;
   const tl = $('timeline').getBoundingClientRect();
   const r = track.getBoundingClientRect();
@@ -364,12 +424,16 @@ async function loadModels() {
 function renderParams() {
   const m = models.find((x) => x.name === $('run-model').value);
   const params = (m && m.default_params) || {};
+  // the view the model was trained from is the natural first choice (Li et al. train on one camera)
+  if (m && m.camera && S.cams.some((c) => c.id === m.camera) && !$('run-camera').dataset.touched) $('run-camera').value = m.camera;
+  $('run-params-count').textContent = Object.keys(params).length;
   $('run-params').replaceChildren(...Object.entries(params).map(([k, v]) => typeof v === 'boolean'
     ? el('label', { class: 'field' }, k, el('input', { type: 'checkbox', name: k, checked: v, dataset: { kind: 'bool' } }))
     : el('label', { class: 'field' }, k, el('input', { type: typeof v === 'number' ? 'number' : 'text', step: 'any', name: k, size: Array.isArray(v) ? 16 : undefined,
       value: Array.isArray(v) || (v && typeof v === 'object') ? JSON.stringify(v) : v, dataset: { kind: Array.isArray(v) || (v && typeof v === 'object') ? 'json' : typeof v } }))));
 }
-$('run-model').addEventListener('change', renderParams);
+$('run-model').addEventListener('change', (e) => { renderParams(); e.target.blur(); });
+$('run-camera').addEventListener('change', (e) => { e.target.dataset.touched = '1'; e.target.blur(); });
 
 async function loadRuns() {
   const runs = await get(`/api/runs?sequence=${encodeURIComponent(seqId)}`);
@@ -481,11 +545,7 @@ async function init() {
   S.vocab = vocab.layers || {};
   S.vocabSource = vocab.source;
   setLabelColors(vocab.colors);
-  for (const l of S.labels) { // labels already used are offered too
-    const list = (S.vocab[l.layer] = S.vocab[l.layer] || []);
-    const entry = l.object ? { label: l.label, object: l.object } : { label: l.label };
-    if (!list.some((x) => x.label === entry.label && x.object === entry.object)) list.push(entry);
-  }
+  offerUsedLabels();
   const draft = JSON.parse(localStorage.getItem(DRAFT_KEY) || 'null');
   if (draft && JSON.stringify(draft.labels) !== S.savedJson) {
     const when = new Date(draft.at).toLocaleString();
@@ -497,8 +557,10 @@ async function init() {
   $('b-back').onclick = () => step(-1); $('b-fwd').onclick = () => step(1);
   $('b-back-s').onclick = () => step(-Math.round(S.fps)); $('b-fwd-s').onclick = () => step(Math.round(S.fps));
   $('b-start').onclick = () => step(-S.n); $('b-end').onclick = () => step(S.n);
-  $('speed').onchange = (e) => { const was = S.playing; pause(); S.speed = Number(e.target.value); if (was) play(); };
+  $('speed').onchange = (e) => { const was = S.playing; pause(); S.speed = Number(e.target.value); e.target.blur(); if (was) play(); };
   $('frame-input').onchange = (e) => { pause(); show(Number(e.target.value)); };
+  $('frame-input').onkeydown = (e) => { if (e.key === 'Enter' || e.key === 'Escape') e.target.blur(); };
+  for (const id of ['export-csv', 'export-eaf']) $(id).addEventListener('click', exportClick);
   $('save').onclick = () => save();
   $('import-file').onchange = (e) => { if (e.target.files[0]) importFile(e.target.files[0]); e.target.value = ''; };
   renderPalette();

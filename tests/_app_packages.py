@@ -103,3 +103,34 @@ class RunningServer:
     def __exit__(self, *exc) -> None:
         self.server.should_exit = True
         self.thread.join(timeout=15)
+
+
+def video_only_package(src: Path, out: Path, seq_id: str | None = None, cameras: tuple = ("cam2",), templates: bool = True) -> Path:
+    """A copy of a simulated package with video only: no hand2d.csv/objects.csv (the app must detect them), fewer cameras."""
+    import shutil
+
+    out = Path(out)
+    shutil.copytree(src, out, ignore=shutil.ignore_patterns("hand2d.csv", "objects.csv", *(() if templates else ("templates",))))
+    meta = meta_json(out)
+    meta.pop("hand", None)
+    meta.pop("objects", None)
+    meta["cameras"] = [c for c in meta["cameras"] if c["id"] in cameras]
+    for c in list(Path(out).glob("*.avi")):
+        if c.stem not in cameras:
+            c.unlink()
+    if seq_id:
+        meta["id"] = seq_id
+    (out / "sequence.json").write_text(json.dumps(meta, indent=1))
+    return out
+
+
+def recording_tree(rrd: Path) -> dict[str, set[str]]:
+    """{entity path: archetypes logged there} of an .rrd, read with the wheel's ``rerun rrd print``."""
+    import re
+    import subprocess
+
+    text = subprocess.run(["rerun", "rrd", "print", str(rrd)], capture_output=True, text=True, check=True).stdout
+    tree: dict[str, set[str]] = {}
+    for m in re.finditer(r"^Chunk\(\S+\) with \d+ rows \([^)]*\) - (\S+) - data columns: \[([^\]]*)\]", text, re.M):
+        tree.setdefault(m.group(1), set()).update(col.split(":")[0] for col in m.group(2).split())
+    return tree

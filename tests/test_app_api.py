@@ -428,6 +428,14 @@ def test_models_runs_rrd_and_evaluation_tabletop(client, tabletop_small, tmp_pat
     (tmp_path / "run.rrd").write_bytes(rrd.content)
     verify = subprocess.run(["rerun", "rrd", "verify", str(tmp_path / "run.rrd")], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
+    from _app_packages import recording_tree
+
+    tree = recording_tree(tmp_path / "run.rrd")  # entity paths read like a tree; every series is named
+    for path, kinds in (("/cameras/cam2/hand", "Points2D"), ("/cameras/cam2/objects", "Boxes2D"), ("/cameras/cam2/vicinity", "Ellipses2D"), ("/lanes/primitive/truth", "StateConfiguration"), ("/lanes/primitive/recognised", "StateChange"), ("/events", "TextLog")):
+        assert kinds in tree.get(path, set()), (path, sorted(tree))
+    assert all("SeriesLines" in kinds for p, kinds in tree.items() if "Scalars" in kinds), "a series without names"
+    assert any(p.startswith("/likelihood/pend/") for p in tree) and any(p.startswith("/particles/") for p in tree)
+    assert not any(p.startswith("/cameras/cam1/") and p != "/cameras/cam1/image" for p in tree)  # overlays only on the recognised camera
     assert [x["id"] for x in client.get("/api/runs", params={"sequence": seq}).json()] == [run["id"]]
 
     # a second run on another camera, then the evaluation of both
@@ -508,3 +516,87 @@ def test_cli_recognize_records_rrd(tabletop_small, tmp_path):
     assert verify.returncode == 0, verify.stderr
     stats = subprocess.run(["rerun", "rrd", "stats", str(rrd)], capture_output=True, text=True).stdout
     assert "Recording" in stats and "Blueprint" in stats
+
+
+# ---------------------------------------------------------------------------- video-only packages
+
+
+def _sse_events(text: str) -> list[tuple[str, dict]]:
+    out = []
+    for block in text.split("\n\n"):
+        kind = next((l[7:] for l in block.splitlines() if l.startswith("event: ")), None)
+        data = "".join(l[6:] for l in block.splitlines() if l.startswith("data: "))
+        if kind and data:
+            out.append((kind, json.loads(data)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def tabletop_model_file(tabletop_small, tmp_path_factory):
+    """A tabletop model fitted on cam2 of the small simulated set (no video), saved as a model file."""
+    from core.formats import load_package, read_annotations
+    from core.recognizer import recognizer_class
+
+    dataset, packages = tabletop_small
+    samples = [(load_package(p), read_annotations(dataset / "annotations" / f"{Path(p).name}.json")) for p in packages]
+    path = tmp_path_factory.mktemp("model") / "tt.json"
+    recognizer_class("tabletop").fit(samples, camera="cam2").save(path)
+    return path
+
+
+def test_video_only_package_detects_then_recognises_with_progress(client, tabletop_small_video, tabletop_model_file, tmp_path):
+    """A package with video and no observations: the run detects the hand and objects first (core.vision), reporting progress for both stages."""
+    from _app_packages import recording_tree, video_only_package
+
+    dataset, packages = tabletop_small_video
+    src = min(packages, key=lambda p: meta_json(p)["frame_count"])
+    pkg = video_only_package(src, tmp_path / "vo", seq_id="tt-video-only")
+    frames = meta_json(pkg)["frame_count"]
+    extra = {"annotations.json": json.dumps({**json.loads((dataset / "annotations" / f"{Path(src).name}.json").read_text()), "sequence": "tt-video-only"}).encode()}
+    r = upload(client, zip_dir(pkg, extra=extra))
+    assert r.status_code == 201, r.text
+    seq = r.json()["sequence"]
+    assert seq["has_video"] and not seq["has_observations"]
+    assert client.post("/api/models", params={"name": "tt"}, content=tabletop_model_file.read_bytes()).status_code == 201
+
+    run = client.post("/api/runs", json={"sequence": "tt-video-only", "model": "tt", "camera": "cam2"}).json()
+    with client.stream("GET", f"/api/runs/{run['id']}/events") as stream:
+        events = _sse_events("".join(stream.iter_text()))
+    progress = [d for k, d in events if k == "progress"]
+    detect = [p for p in progress if p.get("stage") == "detect"]
+    recognise = [p for p in progress if p.get("stage") == "recognise"]
+    assert detect and recognise, progress
+    assert detect[0]["frame"] == 0 and detect[-1]["frame"] == detect[-1]["total"] == frames  # one camera: one unit per frame
+    assert "detecting the hand and the objects" in detect[-1]["message"]
+    assert progress.index(detect[-1]) < progress.index(recognise[0])  # detection first
+    assert recognise[-1]["frame"] == frames
+    assert events[-1] == ("end", {"status": "done"}), events[-3:]
+    result = client.get(f"/api/runs/{run['id']}/result").json()
+    assert result["sequence"] == "tt-video-only" and result["camera"] == "cam2"
+    assert any(e["layer"] == "task" for e in result["events"])
+
+    # the recording: the video frames, the detected hand on the recognised camera, truth and result lanes
+    rrd = tmp_path / "vo.rrd"
+    rrd.write_bytes(client.get(f"/api/runs/{run['id']}/recording.rrd").content)
+    tree = recording_tree(rrd)
+    assert "EncodedImage" in tree["/cameras/cam2/image"] and "Points2D" in tree["/cameras/cam2/hand"] and "LineStrips2D" in tree["/cameras/cam2/hand_trail"]
+    assert {"StateChange", "StateConfiguration"} <= tree["/lanes/task/truth"] and "StateChange" in tree["/lanes/task/recognised"]
+    assert "TextLog" in tree["/events"]
+
+
+def test_detection_error_reaches_the_run_as_a_clear_message(client, tabletop_small_video, tabletop_model_file, tmp_path):
+    """No objects.csv and no templates to find objects with: the run fails with a message naming what is missing, not a trace or a server path."""
+    from _app_packages import video_only_package
+
+    _, packages = tabletop_small_video
+    pkg = video_only_package(packages[0], tmp_path / "bad", seq_id="tt-no-templates", templates=False)
+    assert upload(client, zip_dir(pkg)).status_code == 201
+    assert client.post("/api/models", params={"name": "tt"}, content=tabletop_model_file.read_bytes()).status_code == 201
+    run = client.post("/api/runs", json={"sequence": "tt-no-templates", "model": "tt", "camera": "cam2"}).json()
+    job = _wait(client, run["id"])
+    assert job["status"] == "failed"
+    rec = client.get(f"/api/runs/{run['id']}").json()
+    assert rec["status"] == "failed" and rec["error"].startswith("detection in the video failed:")
+    assert "objects.csv or object templates templates/<type>.png" in rec["error"], rec["error"]
+    assert str(client.app.state.ctx.store.root) not in rec["error"] and "trace" not in rec
+    assert client.get(f"/api/runs/{run['id']}/result").status_code == 404
