@@ -62,7 +62,7 @@ def main() -> None:
         times.append(time.perf_counter() - t0)
     T = pkg.meta.frame_count
     best = min(times)
-    _hand, threads = package_threads(pkg, "cam1", model.train_params_.beta, model.train_params_.radius_rule, model.axis_scale_)
+    _hand, threads = model.threads(pkg, "cam1")
     seg_frames = sum(e - s + 1 for th in threads if th.track.type in model.object_primitives_ for s, e in segment_thread(th, model.train_params_.exit_frames))
     print(f"recognition: {T} frames, {n_objects} objects, N=1000, one camera: {T / best:,.0f} frames/s "
           f"(best of {args.repeat}; {seg_frames} particle-filter steps = {seg_frames / T:.2f} per frame)")
@@ -72,7 +72,7 @@ def main() -> None:
     frames = np.flatnonzero(th.valid)[: args.loop_frames]
     from core.tabletop.recognizer import observation_symbols
 
-    ys = observation_symbols(th, model.train_params_.presence_symbol)
+    ys = observation_symbols(th, model.train_params_.presence_symbol, model.train_params_.carry_symbol)
     tables = model.tables(th.track.type)
     params = FilterParams()
     pf = ParticleFilter(tables, params, np.random.default_rng(0))

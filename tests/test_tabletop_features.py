@@ -7,7 +7,7 @@ import pytest
 
 from core.formats import CameraSpec
 from core.geometry import vicinity_ellipse
-from core.tabletop.features import ObjectTrack, object_radius, quantise_angle, segment_start_kind, segment_thread, thread_features
+from core.tabletop.features import ObjectTrack, carried_objects, object_radius, quantise_angle, segment_start_kind, segment_thread, thread_features
 
 
 def _camera(scale: float = 1.0) -> CameraSpec:
@@ -115,3 +115,23 @@ def test_missing_hand_frames_are_nan_and_keep_the_segment():
     assert np.isnan(feat.d[12]) and not feat.valid[12]
     assert feat.v[13] == pytest.approx(feat.d[13] - feat.d[11])
     assert len(segment_thread(feat)) == 1
+
+
+def test_vertical_floor_widens_only_flat_vicinities():
+    """b >= kappa * a: a floor in units of a (view-invariant for hands above an object), never a shrink."""
+    hand, track = _scene()
+    cam = _camera()
+    plain = thread_features(track, hand, cam, 3.0)
+    floored = thread_features(track, hand, cam, 3.0, vertical_floor=0.8)
+    ok = np.isfinite(plain.a)
+    assert np.allclose(floored.a[ok], plain.a[ok])
+    assert np.allclose(floored.b[ok], np.maximum(plain.b[ok], 0.8 * plain.a[ok]))
+    assert np.all(floored.b[ok] >= plain.b[ok])
+
+
+def test_carried_objects_marks_a_taken_object():
+    _hand, track = _scene()
+    carried = carried_objects(track)
+    assert carried[:28].sum() == 0 and carried[28:].all()
+    never_seen = ObjectTrack("x-1", "x", np.zeros(5, bool), np.full((5, 4), np.nan))
+    assert carried_objects(never_seen).sum() == 0

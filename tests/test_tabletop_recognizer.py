@@ -9,7 +9,7 @@ import pytest
 
 from core.formats import load_package, read_annotations
 from core.recognizer import TabletopTrace, load_model
-from core.tabletop.recognizer import BACKGROUND, TabletopRecognizer
+from core.tabletop.recognizer import BACKGROUND, TabletopRecognizer, reported_symbol, split_symbol
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def model(samples):
 
 def test_vocabulary_comes_from_the_labels(model, samples):
     labels = {(l.label, l.object) for _, ann in samples for l in ann.layer("primitive")}
-    learned = {tuple(n.split("/")) for names in model.object_primitives_.values() for n in names}
+    learned = {split_symbol(n) for names in model.object_primitives_.values() for n in names}
     assert learned <= labels and len(learned) >= len(labels) - 1
     assert model.tasks_ is not None
     assert set(model.tasks_.tasks) == {l.label for _, ann in samples for l in ann.layer("task")}
@@ -75,7 +75,7 @@ def test_save_load_round_trip(model, samples, tmp_path):
     path = tmp_path / "m.json"
     model.save(path)
     doc = json.loads(path.read_text())
-    assert doc["scenario"] == "tabletop" and doc["model"]["version"] == 1
+    assert doc["scenario"] == "tabletop" and doc["model"]["version"] == 2
     back = load_model(path)
     pkg, _ = samples[2]
     assert back.recognize(pkg, "cam4").events == model.recognize(pkg, "cam4").events
@@ -114,3 +114,22 @@ def test_small_experiment_end_to_end(tabletop_small, tmp_path):
     assert (tmp_path / "tabletop_per_camera.png").stat().st_size > 1000
     per = out["reports"]["scaling"]["primitives"]["overall"]
     assert per["truth"] > 0 and per["per"] is not None
+
+
+def test_context_variants_report_their_primitive(model, samples):
+    """Variant models ("pour/cup~carry") are an internal split: events and the task layer see the primitive."""
+    assert reported_symbol("pour/cup~carry") == "pour/cup" and split_symbol("pour/cup~free") == ("pour", "cup")
+    assert all("~" not in s for s in model.tasks_.symbols)
+    pkg, _ann = samples[0]
+    events = model.recognize(pkg, "cam2").layer("primitive")
+    assert events and all("~" not in (e.object or "") for e in events)
+
+
+def test_carry_symbol_is_learned_per_state(model):
+    """Six gamma x presence symbols times the carrying flag; a take never starts while another object is carried."""
+    assert model.hmms_.n_symbols == 12
+    takes = [n for n in model.hmms_.models_ if n.startswith("take/")]
+    assert takes
+    for n in takes:
+        first = model.hmms_.models_[n].discrete_[0].reshape(2, 6).sum(axis=1)  # (free, carrying)
+        assert first[0] > first[1]

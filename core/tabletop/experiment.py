@@ -100,7 +100,7 @@ def run_experiment(out_dir: Path, seed: int = 1, data: Optional[Path] = None, qu
             t0 = time.time()
             model = TabletopRecognizer.fit([(packages[e["id"]], anns[e["id"]]) for e in train], camera=TRAIN_CAMERA, seed=seed)
             fit_seconds += time.time() - t0
-            models_info[group] = {"train": [e["id"] for e in train], "info": model.info_, "axis_scale": model.axis_scale_}
+            models_info[group] = {"train": [e["id"] for e in train], "info": model.info_, "axis_scale": model.axis_scale_, "vertical_floor": model.vertical_floor_}
             for cond, params in CONDITIONS.items():
                 for e in train:  # the training view of the training sequences: input of the task models
                     r = model.recognize(packages[e["id"]], TRAIN_CAMERA, seed=seed, **params)
@@ -286,6 +286,6 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("")
     for g, info in meta["groups"].items():
         L.append(f"- {g}: trained on {len(info['train'])} sequences; HMM states {info['info'].get('n_states')}; "
-                 f"vicinity widening (a, b) {info['axis_scale']}; unmatched labels {info['info'].get('unmatched_labels')}")
+                 f"vicinity widening (a, b) {info['axis_scale']}, vertical floor (b >= kappa a) {info.get('vertical_floor')}; unmatched labels {info['info'].get('unmatched_labels')}")
     L.append("")
     return "\n".join(L)

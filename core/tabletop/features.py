@@ -128,6 +128,8 @@ class ThreadFeatures:
     gamma_bin: np.ndarray
     inside: np.ndarray
     valid: np.ndarray
+    #: (T,) bool, whether another object of the scene is missing at t (the hand carries it); set by package_threads
+    carrying: Optional[np.ndarray] = None
 
     @property
     def continuous(self) -> np.ndarray:
@@ -136,7 +138,7 @@ class ThreadFeatures:
 
 
 def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, beta: float, radius_rule: str = "half_width",
-                    axis_scale: tuple[float, float] = (1.0, 1.0)) -> ThreadFeatures:
+                    axis_scale: tuple[float, float] = (1.0, 1.0), vertical_floor: float = 0.0) -> ThreadFeatures:
     """Li et al. Eq. 2-4 for one object thread over all frames.
 
     - Eq. 2: semi-axes ``a, b`` from the object radius, beta, the focal
@@ -154,6 +156,10 @@ def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, be
 
     ``axis_scale`` (k_a, k_b) multiplies the semi-axes of Eq. 2; 1 is the
     paper.  The recogniser learns it per object type (docs/tabletop.md).
+    ``vertical_floor`` kappa: the vertical semi-axis is at least ``kappa * a``
+    (our addition): the image offset of a hand *above* an object scales with
+    ``a`` in every view, while Eq. 2's ``b`` shrinks with the tilt, so a floor
+    in units of ``a`` learned on one view carries over to the others.
     """
     if beta <= 0:
         raise ValueError(f"beta must be positive, got {beta}")
@@ -165,6 +171,8 @@ def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, be
     if ok_obj.any():
         ab[ok_obj] = vicinity_ellipses(centre[ok_obj], radius[ok_obj], beta, cam.focal_px, cam.tilt_deg, cam.principal_point)
     ab = ab * np.asarray(axis_scale, dtype=float)[None, :]
+    if vertical_floor > 0:
+        ab[:, 1] = np.maximum(ab[:, 1], vertical_floor * ab[:, 0])
     a, b = ab[:, 0], ab[:, 1]
     rel = hand_xy - centre
     norm = rel / ab  # vicinity-normalised hand position
@@ -256,10 +264,12 @@ def segment_start_kind(track: ObjectTrack, start: int) -> str:
 
 
 def package_threads(package: SequencePackage, camera: str, beta: float, radius_rule: str = "half_width",
-                    axis_scale: Optional[dict[str, tuple[float, float]]] = None) -> tuple[np.ndarray, list[ThreadFeatures]]:
+                    axis_scale: Optional[dict[str, tuple[float, float]]] = None,
+                    vertical_floor: Optional[dict[str, float]] = None) -> tuple[np.ndarray, list[ThreadFeatures]]:
     """Hand positions (T, 2) and one :class:`ThreadFeatures` per object of one camera.
 
-    ``axis_scale`` maps an object type to its learned vicinity scale (missing types: 1, 1).
+    ``axis_scale`` maps an object type to its learned vicinity scale (missing types: 1, 1),
+    ``vertical_floor`` to its learned vertical floor (missing: none).
     """
     try:
         cam = package.meta.camera(camera)
@@ -273,4 +283,21 @@ def package_threads(package: SequencePackage, camera: str, beta: float, radius_r
         hand = np.full((T, 2), np.nan)
     tracks = object_tracks(package.objects, camera, T)
     scale = axis_scale or {}
-    return hand, [thread_features(tr, hand, cam, beta, radius_rule, scale.get(tr.type, (1.0, 1.0))) for tr in tracks]
+    floor = vertical_floor or {}
+    threads = [thread_features(tr, hand, cam, beta, radius_rule, scale.get(tr.type, (1.0, 1.0)), floor.get(tr.type, 0.0)) for tr in tracks]
+    missing = [carried_objects(tr) for tr in tracks]
+    total = np.sum(missing, axis=0) if missing else np.zeros(T, dtype=np.int64)
+    for th, own in zip(threads, missing):
+        th.carrying = (total - own) > 0
+    return hand, threads
+
+
+def carried_objects(track: ObjectTrack) -> np.ndarray:
+    """(T,) int: 1 while the object, once detected, is missing from the detections (taken: the hand carries it).
+
+    Li et al. II-A: pouring happens while the hand holds a second object, which
+    then has vanished from the table; this is the run-time observable form of
+    that context (our addition, docs/tabletop.md).
+    """
+    seen = np.isfinite(track.box[:, 0])
+    return (seen & ~track.present).astype(np.int64)

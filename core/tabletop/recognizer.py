@@ -42,9 +42,11 @@ from .features import GAMMA_BINS, ThreadFeatures, package_threads, segment_start
 from .spotting import FilterParams, ParticleFilter, SpotterTables
 from .tasks import TaskLayer
 
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 BACKGROUND = "_background"
 SEP = "/"
+VARIANT = "~"  # "pour/cup~carry": a context variant of a primitive's model, reported as "pour/cup"
+CONTEXTS = ("free", "carry")
 
 
 def primitive_symbol(verb: str, obj_type: str) -> str:
@@ -53,8 +55,13 @@ def primitive_symbol(verb: str, obj_type: str) -> str:
 
 
 def split_symbol(symbol: str) -> tuple[str, str]:
-    verb, _, obj = symbol.partition(SEP)
+    verb, _, obj = reported_symbol(symbol).partition(SEP)
     return verb, obj
+
+
+def reported_symbol(name: str) -> str:
+    """The primitive a model reports: its name without a context-variant suffix."""
+    return name.partition(VARIANT)[0]
 
 
 @dataclass
@@ -67,11 +74,16 @@ class TrainParams:
     vicinity_quantile: float = 0.9
     vicinity_target: float = 0.7
     vicinity_max_scale: float = 4.0
+    vicinity_min_scale: float = 1.0  # < 1: a vicinity may also shrink (a learned beta per type); 1 (default): Eq. 2's beta is the floor
+    vertical_rule: str = "floor"  # "floor": b >= kappa * a (view-invariant); "scale": b * k_b (learned on the training view only)
     start_prior: bool = True
     start_prior_pseudocount: float = 0.0
     start_prior_min_share: float = 0.4
     background_share: float = 0.0  # > 0: the background model's fixed share of the start prior
     presence_symbol: bool = True
+    carry_symbol: bool = True
+    context_variants: bool = True
+    min_variant_examples: int = 3
     n_codebook: int = 16
     frames_per_state: float = 3.0
     min_states: int = 2
@@ -119,7 +131,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "top_down": False,
     "seed": 0,
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
-    "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing
+    "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold
     "nms_frames": 8,
 }
 
@@ -138,7 +150,7 @@ class TrainingData:
     start_counts: dict[tuple[str, str], dict[str, int]]
 
 
-def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> dict[str, tuple[float, float]]:
+def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
     """Per object type, how much to widen the Eq. 2 vicinity so the labeled manipulations lie inside it.
 
     For every primitive label, the hand's closest approach to an object of
@@ -150,8 +162,18 @@ def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], cam
     vicinity is a flat table-plane ellipse, while some manipulations happen
     well above an object (pouring into a cup), where Eq. 2 alone never lets
     the segment start.
+
+    Returns ``(axis_scale, vertical_floor)``.  With ``vertical_rule="floor"``
+    (default) the vertical widening is a floor ``b >= kappa * a`` with kappa
+    the quantile of ``|h'_y| / a`` over ``vicinity_target`` (the height of a
+    hand above an object shows in the image in proportion to ``a`` in every
+    view, while ``b`` shrinks with the tilt: a factor on ``b`` learned on
+    camera 2 under-widens a flatter view); ``"scale"`` multiplies ``b``.
     """
+    if tp.vertical_rule not in ("floor", "scale"):
+        raise ValueError(f"vertical_rule must be 'floor' or 'scale', got {tp.vertical_rule!r}")
     ratios: dict[str, list[tuple[float, float]]] = {}
+    over_a: dict[str, list[float]] = {}
     for pkg, ann in samples:
         hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule)
         for lab in ann.layer("primitive"):
@@ -166,47 +188,65 @@ def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], cam
                 k = lo + int(np.nanargmin(d))
                 if best is None or th.d[k] < best[0]:
                     rel = hand[k] - th.track.box[k, :2]
-                    best = (th.d[k], abs(rel[0]) / th.a[k], abs(rel[1]) / th.b[k])
+                    best = (th.d[k], abs(rel[0]) / th.a[k], abs(rel[1]) / th.b[k], abs(rel[1]) / th.a[k])
             if best is not None:
-                ratios.setdefault(lab.object, []).append(best[1:])
-    out = {}
+                ratios.setdefault(lab.object, []).append(best[1:3])
+                over_a.setdefault(lab.object, []).append(best[3])
+    out, floor = {}, {}
     for typ, r in sorted(ratios.items()):
         q = np.quantile(np.asarray(r), tp.vicinity_quantile, axis=0) / tp.vicinity_target
-        k = np.clip(q, 1.0, tp.vicinity_max_scale)
-        out[typ] = (round(float(k[0]), 4), round(float(k[1]), 4))
-    return out
+        if q.max() < 1.0:
+            # every manipulation of this type lies deep inside: shrink both axes alike (a smaller beta for
+            # this type, e.g. a tall object whose image height inflates r), so passing hands stay outside
+            k = np.full(2, max(float(q.max()), tp.vicinity_min_scale))
+        else:
+            k = np.clip(q, 1.0, tp.vicinity_max_scale)
+        if tp.vertical_rule == "floor":
+            kappa = float(np.quantile(over_a[typ], tp.vicinity_quantile)) / tp.vicinity_target / k[0]
+            out[typ] = (round(float(k[0]), 4), round(float(min(k[1], 1.0)), 4))
+            if k[1] > 1.0:  # only where Eq. 2's b was too small on the training view
+                floor[typ] = round(float(min(kappa, tp.vicinity_max_scale)), 4)
+        else:
+            out[typ] = (round(float(k[0]), 4), round(float(k[1]), 4))
+    return out, floor
 
 
-def observation_symbols(th: ThreadFeatures, presence: bool) -> np.ndarray:
+def observation_symbols(th: ThreadFeatures, presence: bool, carry: bool = False) -> np.ndarray:
     """The discrete observation per frame: the gamma bin (Li et al. Eq. 4), and with ``presence``
-    also whether the object is detected in that frame (``bin + 3 * present``; our addition)."""
+    also whether the object is detected in that frame (``bin + 3 * present``; our addition), and with
+    ``carry`` whether another object is missing, i.e. carried by the hand (``+ 6 * carrying``; our addition)."""
     y = th.gamma_bin.copy()
     if presence:
         y = np.where(y >= 0, y + GAMMA_BINS * th.track.present.astype(np.int64), -1)
+    if carry:
+        if th.carrying is None:
+            raise ValueError(f"thread {th.track.object!r} has no carrying flags (build it with package_threads)")
+        y = np.where(y >= 0, y + GAMMA_BINS * (2 if presence else 1) * th.carrying.astype(np.int64), -1)
     return y
 
 
-def n_observation_symbols(presence: bool) -> int:
-    return GAMMA_BINS * (2 if presence else 1)
+def n_observation_symbols(presence: bool, carry: bool = False) -> int:
+    return GAMMA_BINS * (2 if presence else 1) * (2 if carry else 1)
 
 
-def _window_obs(th: ThreadFeatures, f0: int, f1: int, presence: bool) -> tuple[np.ndarray, np.ndarray]:
+def _window_obs(th: ThreadFeatures, f0: int, f1: int, presence: bool, carry: bool = False) -> tuple[np.ndarray, np.ndarray]:
     sl = slice(f0, f1 + 1)
     ok = th.valid[sl]
     x = th.continuous[sl][ok]
-    y = observation_symbols(th, presence)[sl][ok]
+    y = observation_symbols(th, presence, carry)[sl][ok]
     return x, y
 
 
 def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams,
-                          axis_scale: Optional[dict[str, tuple[float, float]]] = None) -> TrainingData:
+                          axis_scale: Optional[dict[str, tuple[float, float]]] = None, vertical_floor: Optional[dict[str, float]] = None) -> TrainingData:
     """Cut the labeled primitives (and the background between them) out of the pre-segments of one camera."""
     prims: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     background: list[tuple[np.ndarray, np.ndarray]] = []
     unmatched: list[str] = []
     start_counts: dict[tuple[str, str], dict[str, int]] = {}
+    seg_lists: list[tuple[tuple[str, str], set[str]]] = []
     for pkg, ann in samples:
-        _hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule, axis_scale)
+        _hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule, axis_scale, vertical_floor)
         segs = [segment_thread(th, tp.exit_frames) for th in threads]
         used: list[list[tuple[int, int]]] = [[] for _ in threads]
         seg_models: dict[tuple[int, int], set[str]] = {}
@@ -236,19 +276,20 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
             if f1 < f0:
                 unmatched.append(lab.id)
                 continue
-            x, y = _window_obs(threads[i], f0, f1, tp.presence_symbol)
+            x, y = _window_obs(threads[i], f0, f1, tp.presence_symbol, tp.carry_symbol)
             if len(x) == 0:
                 unmatched.append(lab.id)
                 continue
-            prims.setdefault(primitive_symbol(lab.label, lab.object), []).append((x, y))
+            name = primitive_symbol(lab.label, lab.object)
+            carrying = threads[i].carrying
+            ctx = CONTEXTS[int(carrying is not None and bool(carrying[min(lab.end_frame, len(carrying) - 1)]))]
+            prims.setdefault(name + VARIANT + ctx, []).append((x, y))
             used[i].append((f0, f1))
-            seg_models.setdefault((i, s), set()).add(primitive_symbol(lab.label, lab.object))
+            seg_models.setdefault((i, s), set()).add(name + VARIANT + ctx)
         # the rest of every pre-segment is background: motion near an object that is no primitive
         for i, th in enumerate(threads):
             for s, e in segs[i]:
-                counts = start_counts.setdefault((th.track.type, segment_start_kind(th.track, s)), {})
-                for name in seg_models.get((i, s), {BACKGROUND}):
-                    counts[name] = counts.get(name, 0) + 1
+                seg_lists.append(((th.track.type, segment_start_kind(th.track, s)), seg_models.get((i, s), {BACKGROUND})))
                 covered = np.zeros(e - s + 1, dtype=bool)
                 for f0, f1 in used[i]:
                     lo, hi = max(f0, s), min(f1, e)
@@ -261,11 +302,26 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
                         start = k
                     elif not free and start is not None:
                         if k - start >= tp.min_background_frames:
-                            x, y = _window_obs(th, s + start, s + k - 1, tp.presence_symbol)
+                            x, y = _window_obs(th, s + start, s + k - 1, tp.presence_symbol, tp.carry_symbol)
                             if len(x) >= tp.min_background_frames:
                                 background.append((x, y))
                         start = None
-    return TrainingData(prims, background, unmatched, start_counts)
+    # context variants (our addition): a primitive seen in both contexts (the hand carrying another object
+    # or not, at the label's time stamp) with enough examples in each gets one model per context
+    rename: dict[str, str] = {}
+    for base in sorted({reported_symbol(n) for n in prims}):
+        variants = [n for n in prims if reported_symbol(n) == base]
+        split = tp.context_variants and len(variants) > 1 and all(len(prims[n]) >= tp.min_variant_examples for n in variants)
+        for n in variants:
+            rename[n] = n if split else base
+    merged: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for n, segs_ in prims.items():
+        merged.setdefault(rename[n], []).extend(segs_)
+    for key, names in seg_lists:
+        counts = start_counts.setdefault(key, {})
+        for name in {rename.get(n, n) for n in names}:
+            counts[name] = counts.get(name, 0) + 1
+    return TrainingData(dict(sorted(merged.items())), background, unmatched, start_counts)
 
 
 def _task_sequences(samples: list[tuple[SequencePackage, Annotations]]) -> dict[str, list[list[str]]]:
@@ -307,6 +363,7 @@ class TabletopRecognizer(Recognizer):
         self.axis_scale_ = {k: (float(v[0]), float(v[1])) for k, v in (axis_scale or {}).items()}
         self.start_prior_ = {t: {k: dict(c) for k, c in kinds.items()} for t, kinds in (start_prior or {}).items()}
         self.detection_rule_: dict[str, str] = {}
+        self.vertical_floor_: dict[str, float] = {}
         for t, names in self.object_primitives_.items():
             for n in names:
                 if n not in hmms.models_:
@@ -338,8 +395,8 @@ class TabletopRecognizer(Recognizer):
                 raise ValueError(f"package {pkg.id!r} has no hand observations (hand2d.csv); run detection first")
         if not any(ann.layer("primitive") for _, ann in samples):
             raise ValueError("the annotations hold no primitive labels to train on")
-        axis_scale = learn_vicinity_scale(samples, camera, tp) if tp.adapt_vicinity else {}
-        data = extract_training_data(samples, camera, tp, axis_scale)
+        axis_scale, vertical_floor = learn_vicinity_scale(samples, camera, tp) if tp.adapt_vicinity else ({}, {})
+        data = extract_training_data(samples, camera, tp, axis_scale, vertical_floor)
         if not data.primitives:
             raise ValueError(f"no labeled primitive lies in an object vicinity of camera {camera!r}: nothing to train on")
         sequences: dict[str, list[tuple[np.ndarray, np.ndarray]]] = dict(sorted(data.primitives.items()))
@@ -355,7 +412,7 @@ class TabletopRecognizer(Recognizer):
         if background:
             sequences[BACKGROUND] = data.background
             n_states[BACKGROUND] = tp.background_states
-        hmms, report = TiedMixtureHMMSet.fit(sequences, n_states=n_states, n_codebook=tp.n_codebook, n_symbols=n_observation_symbols(tp.presence_symbol),
+        hmms, report = TiedMixtureHMMSet.fit(sequences, n_states=n_states, n_codebook=tp.n_codebook, n_symbols=n_observation_symbols(tp.presence_symbol, tp.carry_symbol),
                                             max_jump=tp.max_jump, n_iter=tp.n_iter, seed=tp.seed)
         object_primitives: dict[str, list[str]] = {}
         for name in data.primitives:
@@ -364,7 +421,7 @@ class TabletopRecognizer(Recognizer):
         task_seqs = _task_sequences(samples)
         tasks = None
         if task_seqs:
-            tasks = TaskLayer.fit(task_seqs, symbols=list(data.primitives), smoothing=tp.task_smoothing,
+            tasks = TaskLayer.fit(task_seqs, symbols=sorted({reported_symbol(n) for n in data.primitives}), smoothing=tp.task_smoothing,
                                   threshold_fraction=tp.task_threshold_fraction, threshold_quantile=tp.task_threshold_quantile)
         start_prior: dict[str, dict[str, dict[str, int]]] = {}
         if tp.start_prior:
@@ -380,6 +437,7 @@ class TabletopRecognizer(Recognizer):
             "em_log_likelihood": report.log_likelihood[-1] if report.log_likelihood else None,
         }
         rec = cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
+        rec.vertical_floor_ = dict(vertical_floor)
         if tp.calibrate_detection:
             rec.detection_rule_ = rec._calibrate_detection(samples, camera)
             rec.info_["detection_rule"] = dict(rec.detection_rule_)
@@ -396,21 +454,21 @@ class TabletopRecognizer(Recognizer):
         from ..evaluation import primitive_name, score_primitives
 
         per_rule = {}
-        for rule in ("first", "peak"):
+        for rule in ("first", "peak", "last"):
             pairs = [(self.recognize(pkg, camera, detection=rule, seed=self.train_params_.seed), ann) for pkg, ann in samples]
             per_rule[rule] = score_primitives(pairs)["per_primitive"]
         out = {}
         for names in self.object_primitives_.values():
             for name in names:
-                key = primitive_name(*split_symbol(name))
+                key = primitive_name(*split_symbol(name))  # all variants of a primitive share its rule
                 errs = {r: per_rule[r].get(key, {}) for r in per_rule}
                 cost = {r: e.get("substitution", 0) + e.get("insertion", 0) + e.get("deletion", 0) for r, e in errs.items()}
-                out[name] = "peak" if cost["peak"] < cost["first"] else "first"
+                out[name] = min(("first", "peak", "last"), key=lambda r: cost[r])  # ties: the paper's first crossing
         return out
 
     def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
         """Replace the task layer by one learned from these primitive sequences (task -> list of symbol lists)."""
-        self.tasks_ = TaskLayer.fit(sequences, symbols=[n for v in self.object_primitives_.values() for n in v],
+        self.tasks_ = TaskLayer.fit(sequences, symbols=sorted({reported_symbol(n) for v in self.object_primitives_.values() for n in v}),
                                     smoothing=self.train_params_.task_smoothing, threshold_fraction=self.train_params_.task_threshold_fraction,
                                     threshold_quantile=self.train_params_.task_threshold_quantile)
 
@@ -428,6 +486,7 @@ class TabletopRecognizer(Recognizer):
             "axis_scale": {k: list(v) for k, v in self.axis_scale_.items()},
             "start_prior": self.start_prior_,
             "detection_rule": self.detection_rule_,
+            "vertical_floor": self.vertical_floor_,
             "info": self.info_,
         }
 
@@ -446,10 +505,15 @@ class TabletopRecognizer(Recognizer):
         rec = cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"),
                   {k: tuple(v) for k, v in dict(data.get("axis_scale") or {}).items()}, data.get("start_prior"))
         rule = dict(data.get("detection_rule") or {})
-        if any(v not in ("first", "peak") for v in rule.values()):
-            raise ValueError("detection_rule values must be 'first' or 'peak'")
+        if any(v not in ("first", "peak", "last") for v in rule.values()):
+            raise ValueError("detection_rule values must be 'first', 'peak' or 'last'")
         rec.detection_rule_ = rule
+        rec.vertical_floor_ = {str(k): float(v) for k, v in dict(data.get("vertical_floor") or {}).items()}
         return rec
+
+    def threads(self, package: SequencePackage, camera: str):
+        """Hand and per-object thread features of one camera with this model's learned vicinities."""
+        return package_threads(package, camera, self.train_params_.beta, self.train_params_.radius_rule, self.axis_scale_, self.vertical_floor_)
 
     # -- recognition ------------------------------------------------------------
 
@@ -518,8 +582,8 @@ class TabletopRecognizer(Recognizer):
             prior = np.ones(len(names))
         if top_down and self.tasks_ is not None:
             predicted = self.tasks_.predict_next(detected)
-            if any(n in predicted for n in names if n != BACKGROUND):
-                mask = np.array([n == BACKGROUND or n in predicted for n in names], dtype=float)
+            if any(reported_symbol(n) in predicted for n in names if n != BACKGROUND):
+                mask = np.array([n == BACKGROUND or reported_symbol(n) in predicted for n in names], dtype=float)
                 # the learned start prior and the prediction may disagree: then the prediction alone decides
                 prior = prior * mask if np.sum(prior * mask) > 0 else mask
         prior = prior / prior.sum()
@@ -536,9 +600,9 @@ class TabletopRecognizer(Recognizer):
             raise ValueError(f"unknown camera {camera!r} for package {package.id!r} (cameras: {', '.join(package.meta.camera_ids)})")
         rng = np.random.default_rng(int(p["seed"]))
         max_per_segment = int(p["max_per_segment"])
-        hand, threads = package_threads(package, camera, self.train_params_.beta, self.train_params_.radius_rule, self.axis_scale_)
+        hand, threads = self.threads(package, camera)
         T = package.meta.frame_count
-        symbols = [observation_symbols(th, self.train_params_.presence_symbol) for th in threads]
+        symbols = [observation_symbols(th, self.train_params_.presence_symbol, self.train_params_.carry_symbol) for th in threads]
         seg_of = []
         for th in threads:
             lab = np.full(T, -1, dtype=np.int64)
@@ -548,11 +612,12 @@ class TabletopRecognizer(Recognizer):
         filters: dict[int, ParticleFilter] = {}
         fired: dict[int, set[str]] = {}
         peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
+        peak_runs: dict[int, dict[str, tuple[float, int, int]]] = {}  # thread -> model -> (best Pend, its frame, end of its run)
         pending: dict[int, list[Event]] = {}  # frame at which they become final -> events
         detected: list[str] = []
         mode = str(p["detection"])
-        if mode not in ("auto", "peak", "first"):
-            raise ValueError(f"detection must be 'auto', 'peak' or 'first', got {mode!r}")
+        if mode not in ("auto", "peak", "first", "last"):
+            raise ValueError(f"detection must be 'auto', 'peak', 'first' or 'last', got {mode!r}")
 
         def rule_of(name: str) -> str:
             return self.detection_rule_.get(name, "peak") if mode == "auto" else mode
@@ -582,6 +647,7 @@ class TabletopRecognizer(Recognizer):
                     pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"])))
                     fired[i] = set()
                     peaks[i] = {}
+                    peak_runs[i] = {}
                 segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
                 if th.valid[t]:
                     pend = pf.step(th.continuous[t], int(symbols[i][t]))
@@ -591,14 +657,22 @@ class TabletopRecognizer(Recognizer):
                     for k, name in enumerate(names):
                         if not pf.tables.reports[k]:
                             continue
-                        trace.pend[f"{obj}/{split_symbol(name)[0]}"] = float(pend[k])
-                        if rule_of(name) == "peak":
-                            if pend[k] > fp.threshold and pend[k] > peaks[i].get(name, (0.0, -1))[0]:
-                                peaks[i][name] = (float(pend[k]), t)
-                        elif pend[k] > best_v and name not in fired[i]:
+                        key = f"{obj}/{split_symbol(name)[0]}"
+                        trace.pend[key] = max(trace.pend.get(key, 0.0), float(pend[k]))  # variants: the best one
+                        rep = reported_symbol(name)
+                        rule = rule_of(name)
+                        if rule in ("peak", "last") and pend[k] > fp.threshold:
+                            v0, f0, run_end = peak_runs[i].get(rep, (0.0, -1, -1))
+                            if pend[k] > v0:
+                                v0, f0 = float(pend[k]), t
+                            if f0 == t or (run_end == t - 1 and run_end >= f0):
+                                run_end = t  # still in the run of frames above the threshold that holds the peak
+                            peak_runs[i][rep] = (v0, f0, run_end)
+                            peaks[i][rep] = (v0, f0 if rule == "peak" else run_end)
+                        elif pend[k] > best_v and rep not in fired[i]:
                             best_k, best_v = k, float(pend[k])
                     if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
-                        name = names[best_k]
+                        name = reported_symbol(names[best_k])
                         fired[i].add(name)
                         pending.setdefault(t, []).append(self._event(name, t, best_v))
                 if segment_ends and peaks[i]:
