@@ -101,6 +101,30 @@ def train_demo_model(store: DataStore, scenario: str, ids: list[str], manifest: 
     return info
 
 
+def retrain_if_stale(store: DataStore, name: str, log=print) -> bool:
+    """Refit a stored demo model that no longer loads (its recogniser's model format moved on), on the same sequences and camera.
+
+    Returns whether it was refitted. Without this a reused demo folder would
+    offer no model to run once the recogniser's file version changes.
+    """
+    from core.formats import FormatError
+    from core.recognizer import recognizer_class
+
+    try:
+        store.model(name)
+        return False
+    except (FormatError, ValueError) as e:
+        reason = str(e)
+    info = store.model_info(name)
+    log(f"actrec demo: model {name} no longer loads ({reason}); refitting it on {', '.join(info.get('trained_on') or [])}")
+    samples = [(store.package(i), store.annotations(i)) for i in info.get("trained_on") or []]
+    t0 = time.monotonic()
+    model = recognizer_class(info["scenario"]).fit(samples, camera=info.get("camera"))
+    store.save_model(name, model, info={k: info[k] for k in ("vocabulary", "trained_on", "camera", "source") if k in info})
+    log(f"  model {name}: refitted in {time.monotonic() - t0:.1f} s")
+    return True
+
+
 def prepare_demo(data_dir: Path, seed: int = 1, tabletop_dataset: Optional[Path] = None, workcell_dataset: Optional[Path] = None, video: bool = True, log=print) -> dict:
     """Fill ``data_dir`` with the demo set and its two models; returns what was made.
 
@@ -116,6 +140,8 @@ def prepare_demo(data_dir: Path, seed: int = 1, tabletop_dataset: Optional[Path]
             store = DataStore(data_dir)
             if all(s in store.sequence_ids() for s in doc.get("sequences", [])) and all(m in store.model_names() for m in doc.get("models", [])):
                 log(f"actrec demo: reusing the demo set in {data_dir}")
+                for name in doc.get("models", []):
+                    retrain_if_stale(store, name, log)
                 return doc
     store = DataStore(data_dir)
     work = Path(tempfile.mkdtemp(prefix="actrec-demo-"))

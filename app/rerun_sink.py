@@ -53,6 +53,7 @@ JPEG_QUALITY = 80
 
 HAND_COLOR = [255, 220, 0]
 INSIDE_COLOR = [255, 60, 60]
+REJECTED_COLOR = [150, 150, 150]  # a task no model accepted
 LIMB_COLOR = [230, 180, 140]
 WRIST_COLOR = [80, 200, 255]
 PHASE_ROW = 12.0  # scene units between state rows in the phase plot (x spans 0..100)
@@ -196,6 +197,8 @@ class RunRecorder:
 
     def color(self, name: str) -> list[int]:
         """A label's colour; a workcell HMM state ``transfer:a>b`` takes its action class's colour."""
+        if name == "rejected":
+            return list(REJECTED_COLOR)
         c = self.label_colors.get(name)
         if c is None and ":" in name:
             c = self.label_colors.get(name.split(":", 1)[0])
@@ -404,14 +407,14 @@ class RunRecorder:
         base = self._image_entity(cam) if cam is not None else f"cameras/{_path_part(tr.camera or self.camera)}"
         if tr.hand is not None and all(np.isfinite(tr.hand)):
             self._hand_trail.append((float(tr.hand[0]), float(tr.hand[1])))
-            s.log(f"{base}/hand", rr.Points2D([tr.hand], radii=4.0, colors=[HAND_COLOR], draw_order=30.0))
+            s.log(f"{base}/hand", rr.Points2D([tr.hand], radii=-5.0, colors=[HAND_COLOR], draw_order=30.0))
         else:
             self._hand_trail.append((np.nan, np.nan))  # a lost hand breaks the trail
             s.log(f"{base}/hand", rr.Clear(recursive=False))
         self._hand_trail = self._hand_trail[-HAND_TRAIL_FRAMES:]
         pieces = _finite_runs(np.array(self._hand_trail, dtype=float))
         if pieces:
-            s.log(f"{base}/hand_trail", rr.LineStrips2D(pieces, radii=1.2, colors=[HAND_COLOR + [170]], draw_order=25.0))
+            s.log(f"{base}/hand_trail", rr.LineStrips2D(pieces, radii=-1.5, colors=[HAND_COLOR + [170]], draw_order=25.0))
         else:
             s.log(f"{base}/hand_trail", rr.Clear(recursive=False))
         type_of = {e.object: e.type for e in tr.ellipses}
@@ -419,7 +422,7 @@ class RunRecorder:
             centers = [[e.cx, e.cy] for e in tr.ellipses]
             half = [[e.a, e.b] for e in tr.ellipses]
             colors = [INSIDE_COLOR if e.hand_inside else self.color(e.type) for e in tr.ellipses]
-            s.log(f"{base}/vicinity", rr.Ellipses2D(centers=centers, half_sizes=half, colors=colors, line_radii=[2.0 if e.hand_inside else 1.0 for e in tr.ellipses], draw_order=20.0))
+            s.log(f"{base}/vicinity", rr.Ellipses2D(centers=centers, half_sizes=half, colors=colors, line_radii=[-2.0 if e.hand_inside else -1.0 for e in tr.ellipses], draw_order=20.0))
             s.log(
                 f"{base}/objects",
                 rr.Boxes2D(centers=[[e.box[0], e.box[1]] for e in tr.ellipses], sizes=[[e.box[2], e.box[3]] for e in tr.ellipses], colors=[self.color(e.type) for e in tr.ellipses], labels=[e.object for e in tr.ellipses], show_labels=True, draw_order=15.0),

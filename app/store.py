@@ -539,7 +539,11 @@ class DataStore:
         info_path.unlink(missing_ok=True)
         from core.formats import _atomic_write_text
 
-        _atomic_write_text(info_path, json.dumps({"scenario": model.scenario, "source": "upload"}, indent=1) + "\n")
+        info: dict = {"scenario": model.scenario, "source": "upload"}
+        trained_view = getattr(model, "camera_", None)  # the view a tabletop model was trained from, if it says
+        if isinstance(trained_view, str):
+            info["camera"] = trained_view
+        _atomic_write_text(info_path, json.dumps(info, indent=1) + "\n")
         return self.model_info(name)
 
     def delete_model(self, name: str) -> None:

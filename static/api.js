@@ -90,6 +90,7 @@ const PALETTE = ['#1f77b4', '#ff7f0e', '#2ca02c', '#d62728', '#9467bd', '#8c564b
 const assigned = new Map();
 export function setLabelColors(colors) { for (const [k, v] of Object.entries(colors || {})) assigned.set(k, v); }
 export function colorFor(name) {
+  if (name === 'rejected' || name === '(rejected)') return '#969696'; // a task no model accepted (grey, as in the viewer)
   const known = assigned.get(String(name));
   if (known) return known;
   let h = 0;

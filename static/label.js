@@ -106,6 +106,7 @@ function afterChange() {
   const dirty = snapshot() !== S.savedJson;
   $('save-state').textContent = dirty ? 'unsaved changes' : 'saved';
   document.body.dataset.dirty = dirty ? '1' : '0';
+  document.body.dataset.undoDepth = S.undo.length;
   if (dirty) localStorage.setItem(DRAFT_KEY, JSON.stringify({ revision: S.revision, labels: S.labels, at: Date.now() }));
   else localStorage.removeItem(DRAFT_KEY);
   renderTimeline();

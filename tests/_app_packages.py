@@ -134,3 +134,13 @@ def recording_tree(rrd: Path) -> dict[str, set[str]]:
     for m in re.finditer(r"^Chunk\(\S+\) with \d+ rows \([^)]*\) - (\S+) - data columns: \[([^\]]*)\]", text, re.M):
         tree.setdefault(m.group(1), set()).update(col.split(":")[0] for col in m.group(2).split())
     return tree
+
+
+def fit_tabletop_model(dataset: Path, packages: list, path: Path, camera: str = "cam2") -> Path:
+    """Fit the tabletop recogniser on a simulated set (observations, no video) and save the model file."""
+    from core.formats import load_package, read_annotations
+    from core.recognizer import recognizer_class
+
+    samples = [(load_package(p), read_annotations(Path(dataset) / "annotations" / f"{Path(p).name}.json")) for p in packages]
+    recognizer_class("tabletop").fit(samples, camera=camera).save(path)
+    return path

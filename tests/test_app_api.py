@@ -534,14 +534,9 @@ def _sse_events(text: str) -> list[tuple[str, dict]]:
 @pytest.fixture(scope="module")
 def tabletop_model_file(tabletop_small, tmp_path_factory):
     """A tabletop model fitted on cam2 of the small simulated set (no video), saved as a model file."""
-    from core.formats import load_package, read_annotations
-    from core.recognizer import recognizer_class
+    from _app_packages import fit_tabletop_model
 
-    dataset, packages = tabletop_small
-    samples = [(load_package(p), read_annotations(dataset / "annotations" / f"{Path(p).name}.json")) for p in packages]
-    path = tmp_path_factory.mktemp("model") / "tt.json"
-    recognizer_class("tabletop").fit(samples, camera="cam2").save(path)
-    return path
+    return fit_tabletop_model(*tabletop_small, tmp_path_factory.mktemp("model") / "tt.json")
 
 
 def test_video_only_package_detects_then_recognises_with_progress(client, tabletop_small_video, tabletop_model_file, tmp_path):
