@@ -38,9 +38,9 @@ def _rate(n: int, seconds: float) -> float:
 def bench_hand(frames_n: int) -> None:
     from core.sim import tabletop as tt
     from core.sim.tabletop_render import VIDEO_QUALITY, render_frames
-    from core.vision.hand_tracker import HandTracker
+    from core.vision.hand_tracker import HandTracker, scene_sample_frames
     from core.vision.objects import SiftObjectRecognizer
-    from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs
+    from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs, median_scene
     from core.sim.tabletop_render import template_image
 
     sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=True)
@@ -63,12 +63,17 @@ def bench_hand(frames_n: int) -> None:
         find_blobs(clean_mask(model.mask(fr)), 23)
     t_mask = time.perf_counter() - t0
 
+    t0 = time.perf_counter()
+    scene = median_scene([frames[i] for i in scene_sample_frames(n)])
+    t_scene = time.perf_counter() - t0
+
     best = None
     for _ in range(3):
-        tracker = HandTracker(320, 240)
+        tracker = HandTracker(320, 240, scene=scene)
         t0 = time.perf_counter()
         for fr in frames:
             tracker.step(fr)
+        tracker.finish()
         dt = time.perf_counter() - t0
         best = dt if best is None else min(best, dt)
 
@@ -82,36 +87,50 @@ def bench_hand(frames_n: int) -> None:
     print(f"hand tracking, 320x240, {n} frames, 1 thread:")
     print(f"  baseline  MJPG-quality JPEG decode      {_rate(n, t_decode):8.0f} frames/s")
     print(f"  baseline  skin mask + morphology + CC   {_rate(n, t_mask):8.0f} frames/s")
+    print(f"  once      static scene (median of {len(scene_sample_frames(n))} frames) {1000 * t_scene:8.1f} ms per video")
     print(f"  measured  HandTracker.step (best of 3)  {_rate(n, best):8.0f} frames/s   target >= 1000")
     print(f"  reference SIFT objects (5 templates)    {_rate(k, t_sift):8.1f} frames/s")
 
 
 def bench_limb(frames_n: int) -> None:
     from core.sim import workcell as wc
-    from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer
+    from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer, lighting_gain
     from core.vision import limb3d as L
 
     sim = wc.simulate_sequence(5, "p3", "test", max(frames_n, 20), video=True)
+    gain = lighting_gain(frames_n, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
     rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
     encoded = []
     for t in range(frames_n):
-        encoded.append([cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], 1.0), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]
+        encoded.append([cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]
                         for r in rends])
     t0 = time.perf_counter()
     frames = [[cv2.imdecode(e, cv2.IMREAD_COLOR) for e in views] for views in encoded]
     t_decode = time.perf_counter() - t0
     T = sim.truth
-    model = L.LimbModel(float(np.linalg.norm(T[0, 1] - T[0, 0])), float(np.linalg.norm(T[0, 2] - T[0, 1])))
     cfg = L.LimbFitConfig()
-    tracker = L.LimbTracker(sim.cameras, model, T[0], cfg)
-    tracker.fitter.learn_appearance(L.grey_views(frames[0], cfg.blur_sigma), T[0])
     t0 = time.perf_counter()
+    evidence = L.LimbEvidence.learn(lambda f: frames[f], frames_n, cfg)
+    t_background = time.perf_counter() - t0
+    model = L.LimbModel(float(np.linalg.norm(T[0, 1] - T[0, 0])), float(np.linalg.norm(T[0, 2] - T[0, 1])))
+    best = None
+    for _ in range(2):
+        tracker = L.LimbTracker(sim.cameras, model, T[0], evidence, cfg)
+        t0 = time.perf_counter()
+        for views in frames:
+            tracker.step(views)
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    t0 = time.perf_counter()
+    ev = evidence.frame(frames[0], L.limb_roi(sim.cameras, [T[0]], cfg.roi_margin_px))
     for views in frames:
-        tracker.step(L.grey_views(views, cfg.blur_sigma))
-    t_fit = time.perf_counter() - t0
+        ev = evidence.frame(views, L.limb_roi(sim.cameras, [T[0]], cfg.roi_margin_px))
+    t_evidence = time.perf_counter() - t0
     print(f"3D limb pose, 3 views 640x480, {frames_n} frames, 2 hypotheses, 1 thread:")
     print(f"  baseline  JPEG decode of the 3 views    {_rate(frames_n, t_decode):8.1f} frames/s")
-    print(f"  measured  grey + fit + WTA per frame    {_rate(frames_n, t_fit):8.1f} frames/s   target >= 14")
+    print(f"  part      limb probability (ROI) alone  {_rate(frames_n, t_evidence):8.1f} frames/s")
+    print(f"  measured  evidence + fit + WTA (best 2) {_rate(frames_n, best):8.1f} frames/s   target >= 14")
+    print(f"  once      background from {cfg.background_frames} frames      {t_background:8.2f} s")
 
 
 def main() -> int:

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand
+from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand, track_hand
 from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs, to_chroma
 
 W, H = 320, 240
@@ -93,8 +93,8 @@ def test_locate_hand_takes_the_free_end_of_the_arm_blob():
 
 
 def run_tracker(frames):
-    tr = HandTracker(W, H)
-    return [tr.step(f) for f in frames]
+    """Offline tracking as the pipeline runs it (scene learnt from the clip, backward pass)."""
+    return track_hand(frames, W, H)
 
 
 def test_tracker_follows_hand_ignores_distractor_and_survives_occlusion():
@@ -122,8 +122,9 @@ def test_tracker_follows_hand_ignores_distractor_and_survives_occlusion():
     assert [obs[i].status for i in occl] == [TrackStatus.OCCLUDED] * 5
     assert obs[occl[-1] + 1].status == TrackStatus.REFOUND
     assert obs[occl[-1] + 2].status == TrackStatus.TRACKING
-    kept = sum(o.measured for i, o in enumerate(obs[first:], first) if i not in occl)
-    assert kept == n - first - len(occl)
+    # a position in every frame outside the occlusion (the backward pass fills the frames before the acquisition)
+    kept = sum(o.xy is not None for i, o in enumerate(obs) if i not in occl)
+    assert first == 0 and kept == n - len(occl)
 
 
 def test_distractor_next_to_the_path_does_not_steal_the_track():
@@ -161,12 +162,9 @@ def test_tracker_follows_a_lighting_change_and_dark_skin():
     gains = np.linspace(1.0, 0.6, n)  # the room darkens by 40 %
     frames = [draw_scene(bg, path[i], skin=DARK_SKIN_BGR, gain=gains[i], noise_seed=i) for i in range(n)]
     obs = run_tracker(frames)
-    first = next(i for i, o in enumerate(obs) if o.xy is not None)
-    assert first <= 10
-    measured = [o.measured for o in obs[first:]]
-    assert np.mean(measured) >= 0.98
-    errs = [np.linalg.norm(np.subtract(o.xy, path[i])) for i, o in enumerate(obs) if o.measured]
-    assert np.median(errs) < 3.0
+    assert np.mean([o.xy is not None for o in obs]) >= 0.98
+    errs = [np.linalg.norm(np.subtract(o.xy, path[i])) for i, o in enumerate(obs) if o.xy is not None]
+    assert np.median(errs) < 3.0 and max(errs) < 8.0
 
 
 def test_tracker_rejects_wrong_frame_size():

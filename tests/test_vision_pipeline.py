@@ -132,10 +132,10 @@ def test_tabletop_detection_from_video(detected_tabletop):
     assert (out / "hand2d.csv").is_file() and (out / "objects.csv").is_file() and (out / "cam1.avi").exists()
     median, kept, visible = _hand_figures(pkg, sim, masks)
     assert visible > 200
-    # measured on this clip (docs/results/vision.md): the hand rests still for the first ~20 frames,
-    # acquisition needs motion, and the arm-end choice is sometimes wrong
-    assert kept >= 0.4
-    assert median < 12.0
+    # measured on this clip (docs/results/vision.md): a position in every visible frame (the resting hand
+    # of the first frames included), median 5.2 px: the arm-end choice and occluded hands still cost accuracy
+    assert kept >= 0.98
+    assert median < 6.0
 
 
 def _object_hits(pkg, sim, frame: int = 10) -> tuple[int, int]:

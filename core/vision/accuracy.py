@@ -34,35 +34,46 @@ def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
 def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9) -> dict[str, dict[str, float]]:
     from ..sim import tabletop as tt
     from ..sim.tabletop_render import VIDEO_QUALITY, render_frames
-    from .hand_tracker import HandTracker
+    from .hand_tracker import HandTracker, scene_sample_frames
+    from .skin import median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
     out = {}
     yy, xx = np.ogrid[:tt.IMAGE_HEIGHT, :tt.IMAGE_WIDTH]
     for cam in sim.cameras:
-        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT)
         truth = sim.hand_uv_true[cam]
-        errs, visible, kept, far = [], 0, 0, 0
+        n = min(frames, sim.frame_count)
+        clip = []
         for f, (frame, mask) in enumerate(render_frames(sim, cam, hand_mask=True)):
-            if f >= frames:
+            if f >= n:
                 break
-            obs = tracker.step(_jpeg(frame, VIDEO_QUALITY))
-            u, v = truth[f]
-            if not (np.isfinite(u) and ((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum() >= 10):
-                continue
-            visible += 1
+            clip.append((_jpeg(frame, VIDEO_QUALITY), mask))
+        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i][0] for i in scene_sample_frames(n)]))
+        est = np.full((n, 2), np.nan)
+        visible = np.zeros(n, bool)
+        for f, (frame, mask) in enumerate(clip):
+            obs = tracker.step(frame)
             if obs.xy is not None:
-                e = float(np.hypot(obs.xy[0] - u, obs.xy[1] - v))
-                errs.append(e)
-                kept += e <= 8.0
-                far += e > 20.0
-        out[cam] = {"visible": visible, "median_px": float(np.median(errs)) if errs else float("nan"),
-                    "p90_px": float(np.percentile(errs, 90)) if errs else float("nan"),
-                    "kept": kept / max(visible, 1), "far_frames": far}
+                est[f] = obs.xy
+            u, v = truth[f]
+            visible[f] = bool(np.isfinite(u) and ((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum() >= 10)
+        tracker.finish()
+        for f, xy in tracker.pop_revisions().items():
+            if f < n and not np.isfinite(est[f, 0]):
+                est[f] = xy
+        err = np.hypot(*(est - truth[:n]).T)
+        errs = err[visible & np.isfinite(err)]
+        n_vis = int(visible.sum())
+        out[cam] = {"visible": n_vis, "median_px": float(np.median(errs)) if len(errs) else float("nan"),
+                    "p90_px": float(np.percentile(errs, 90)) if len(errs) else float("nan"),
+                    "kept": float((errs <= 8.0).sum()) / max(n_vis, 1), "far_frames": int((errs > 20.0).sum()),
+                    "errors": err, "visible_mask": visible}
     return out
 
 
 def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool = False) -> dict[str, float]:
+    """Track a rendered workcell sequence's limb (frames JPEG-encoded in memory, decoded on demand as a video
+    is read) and compare with the simulator's noise-free joints; the background is learnt from the whole clip."""
     from ..sim import workcell as wc
     from ..sim.workcell_render import JPEG_QUALITY, CameraRenderer, lighting_gain
     from . import limb3d as L
@@ -70,23 +81,35 @@ def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool
     sim = wc.simulate_sequence(seed, person, "test", max(frames, 20), video=True)
     gain = lighting_gain(frames, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
     rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
-    views = [[_jpeg(r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), JPEG_QUALITY) for r in rends] for t in range(frames)]
+    encoded = [[cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]
+                for r in rends] for t in range(frames)]
+
+    def source(f: int) -> list[np.ndarray]:
+        return [cv2.imdecode(e, cv2.IMREAD_COLOR) for e in encoded[f]]
+
     T = sim.truth[:frames]
+    cfg = L.LimbFitConfig()
     t0 = time.perf_counter()
+    evidence = L.LimbEvidence.learn(source, frames, cfg)
+    t_background = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    redetections = 0
     if from_truth:
-        cfg = L.LimbFitConfig()
         model = L.LimbModel(float(np.linalg.norm(T[0, 1] - T[0, 0])), float(np.linalg.norm(T[0, 2] - T[0, 1])))
-        tracker = L.LimbTracker(sim.cameras, model, T[0], cfg)
-        tracker.fitter.learn_appearance(L.grey_views(views[0], cfg.blur_sigma), T[0])
-        est = np.stack([tracker.step(L.grey_views(v, cfg.blur_sigma)) for v in views])
+        evidence.skin = L.learn_limb_colour(source(0), sim.cameras, T[0], model, evidence.skin, cfg.min_skin_sum)
+        tracker = L.LimbTracker(sim.cameras, model, T[0], evidence, cfg)
+        est = np.stack([tracker.step(source(f)) for f in range(frames)])
+        redetections = tracker.redetections
     else:
-        sites = np.array(list(sim.meta.sites.values()))
-        est = L.track_limb(lambda f: views[f], sim.cameras, frames, sites=sites)
+        est = L.track_limb(source, sim.cameras, frames, config=cfg, evidence=evidence)
     dt = time.perf_counter() - t0
     err = np.linalg.norm(est - T, axis=2)
     rmse = np.sqrt(np.nanmean(err**2, axis=0))
     return {"elbow_rmse_cm": 100 * rmse[0], "wrist_rmse_cm": 100 * rmse[1], "hand_rmse_cm": 100 * rmse[2],
-            "wrist_max_cm": 100 * float(np.nanmax(err[:, 1])), "frames_per_s": frames / dt,
+            "wrist_median_cm": 100 * float(np.nanmedian(err[:, 1])), "wrist_max_cm": 100 * float(np.nanmax(err[:, 1])),
+            "elbow_max_cm": 100 * float(np.nanmax(err[:, 0])),
+            "frames_over_5cm": float(np.sum(err[:, 1] > 0.05)), "redetections": float(redetections),
+            "frames_per_s_incl_decode": frames / dt, "background_s": t_background,
             "rig_distance_m": float(np.linalg.norm(wc.rig_centre(sim.cameras) - wc.workspace_centre()))}
 
 

@@ -1,12 +1,33 @@
 """Operative-hand detection and tracking in one camera (Li et al. II-A).
 
-Per frame: adaptive skin segmentation (:mod:`core.vision.skin`), morphology,
-connected components; in each skin blob the hand is located at the blob's
-free end (the forearm enters the image from a border, the hand is the far
-end); a constant-velocity Kalman filter (filterpy) predicts the hand and a
-Mahalanobis gate picks the blob that continues the track.  Blobs that stay
-still while the track is elsewhere (a face, a skin-coloured object) are
-remembered as distractors and cannot start or steal the track.
+Per frame:
+
+1. **Segmentation**: adaptive skin colour (:mod:`core.vision.skin`, Li's
+   reference [1]) AND foreground against a per-pixel model of the static
+   scene (:class:`core.vision.skin.StaticSceneModel`), so skin-coloured
+   things that do not move -- the face, the other resting hand, a wooden
+   board -- drop out while the hand moving over them stays in; morphology
+   and connected components.  Once a track exists this runs only on a region
+   of interest around the Kalman prediction and the arm's last extent; the
+   full frame is segmented only to (re)acquire the hand.
+2. **Hand point in a blob** (:func:`arm_geometry`): a skin blob is the hand
+   alone or the hand with its bare forearm.  Its principal axis gives two
+   ends; the hand is the end that continues the track's hand (Kalman
+   prediction) while the other continues the arm's root (where the forearm
+   disappears into the sleeve or the image border).  A root *anchor* is
+   learnt online (running mean of the root end): the hand is the end
+   farther from where the arm comes from, and a track that ends up on the
+   elbow end is swapped back when the anchor, or the ends' motion (the hand
+   moves more than the elbow), says so for a few frames.
+3. **Kalman tracking**: constant velocity (filterpy), Mahalanobis gate.
+4. **Acquisition and backward fill**: a candidate blob that keeps being seen
+   and moves is confirmed as the hand.  Frames seen while searching are kept;
+   ``backfill_delay`` frames after an acquisition (once the hand has left the
+   place where it rested, and the scene model has learnt what lies under
+   it) the hand is tracked *backwards* through them from where it was
+   acquired, so a hand that rested still before it first moved is reported
+   from the first frame.  These corrections are handed out by
+   :meth:`HandTracker.pop_revisions` (offline use: :func:`track_hand`).
 
 Track states (``TrackStatus``), explicit in every frame's output:
 
@@ -24,15 +45,15 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
-from typing import Optional
+from dataclasses import dataclass
+from typing import Iterable, Optional
 
 import cv2
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
-from .skin import AdaptiveSkinModel, Blob, clean_mask, find_blobs
+from .skin import AdaptiveSkinModel, Blob, StaticSceneModel, clean_mask, find_blobs, median_scene
 
 
 class TrackStatus(str, enum.Enum):
@@ -59,24 +80,39 @@ class HandTrackerConfig:
     max_gate_px: float = 40.0  # ... nor larger, however long the filter coasted
     max_coast: int = 12  # frames the filter coasts through an occlusion before the track is lost
     confirm_frames: int = 3  # consecutive detections before a candidate becomes the track
-    min_motion_px: float = 4.0  # a candidate must move this far (net) to be confirmed as the hand ...
-    min_motion_fraction: float = 0.8  # ... and change this much of its area (summed over frames, frame differencing) ...
-    motion_grey: int = 20  # grey-level change that counts as motion
-    patience_frames: int = 150  # ... unless nothing moved for this long (then the largest candidate wins)
-    distractor_still_px: float = 3.0  # a blob moving less than this per frame counts as still
-    distractor_frames: int = 8  # frames a blob must stay still while not tracked to become a distractor
+    min_motion_px: float = 3.0  # ... over which it must move this far (net): still things are not the hand ...
+    min_motion_fraction: float = 0.6  # ... and change this much of its area (summed over frames, frame differencing)
+    still_confirm_frames: int = 5  # with a scene learnt from the whole video, a blob seen this long is confirmed unmoving
+    roi_margin_px: int = 16  # margin of the tracking region around the prediction and the arm's last box
+    scene_threshold: float = 12.0  # summed |B|+|G|+|R| difference from the static scene that counts as foreground ...
+    scene_spread_factor: float = 2.5  # ... plus this many times the pixel's mean absolute deviation
+    scene_rate: float = 0.3  # static-scene learning rate per update
+    scene_absorb_rate: float = 0.6  # rate at which still foreground not claimed by the track becomes scene
+    scene_update_every: int = 6  # frames between static-scene updates
+    still_frames: int = 6  # pixels unchanged this long may become scene (a ghost, a hand no longer tracked)
+    still_grey: int = 10  # grey-level change that counts as a change for still_frames
+    claim_radii: float = 2.0  # the hand's own pixels, always claimed: within this many half-widths of the hand point
     adapt_every: int = 3  # frames between colour-model adaptations
     bootstrap_frames: int = 6  # after an acquisition, adapt every frame at bootstrap_rate ...
     bootstrap_rate: float = 0.4  # ... so the wide prior narrows onto this person's skin quickly
     adapt_after_steady: int = 4  # later, adapt only after this many consecutive tracked frames
-    background_every: int = 15  # frames between background-histogram updates
+    background_every: int = 45  # frames between background-histogram updates of the colour model
     elongation_min: float = 1.6  # a blob less elongated than this (axis ratio) is the hand alone
     hand_length_radii: float = 2.2  # the hand's length along the forearm, in hand half-widths
-    end_by_hint: bool = True  # pick the arm blob's hand end by the prediction (True) or as its wider end (False)
+    root_from_top: bool = True  # before an anchor is learnt, the arm comes from the top of the image (person behind the table)
+    anchor_rate: float = 0.05  # running-mean rate of the root anchor
+    anchor_min_frames: int = 8  # root observations before the anchor is trusted
+    anchor_margin: float = 0.3  # the hand end must be farther from the anchor by this fraction of the arm's length ...
+    end_swap_frames: int = 3  # ... for this many consecutive frames before the track swaps ends
+    end_swap_by_motion: bool = False  # before the anchor is trusted, swap ends when the other end moves more
     end_motion_decay: float = 0.9  # forgetting factor of the per-end motion sums
-    end_swap_ratio: float = 1.5  # switch to the other end of the arm blob when it moved this much more ...
+    end_swap_ratio: float = 1.5  # swap to the other end when it moved this much more ...
     end_swap_px: float = 3.0  # ... plus this margin (px)
     min_area_ratio: float = 0.2  # a blob smaller than this fraction of the tracked area cannot take the track from afar
+    backfill_frames: int = 150  # frames kept while searching, for the backward pass
+    backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
+    backfill_gate_px: float = 10.0  # the backward pass follows blobs within this distance
+    backfill_misses: int = 3  # ... and stops after this many frames without one
 
 
 @dataclass
@@ -92,93 +128,128 @@ class HandObservation:
 
 
 @dataclass
-class _Candidate:
-    xy: np.ndarray
-    area: int
-    hits: int = 1
-    path: float = 0.0  # net displacement since the candidate was first seen (px)
-    still: int = 0
-    label: int = 0
-    missed: int = 0
-    origin: Optional[np.ndarray] = None
-    palm_r: float = 0.0
-    motion: float = 0.0  # accumulated changed-pixel fraction (frame differencing)
-    pixels: Optional[np.ndarray] = None  # (k, 2) int pixel coordinates of a still distractor
+class ArmGeometry:
+    """Where the hand can be in one skin blob (full-frame pixels).
 
-
-def locate_hand(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
-                hint: Optional[np.ndarray] = None, exclude: Optional[np.ndarray] = None,
-                other: Optional[list] = None) -> tuple[np.ndarray, float]:
-    """The hand's centre inside one skin blob and the hand's half-width (px).
-
-    A skin blob is the hand alone, or the hand with the bare forearm attached.
-    Its principal axis is the forearm's direction; the hand is at one end
-    of it: the end towards ``hint`` (the predicted hand, or the centroid of
-    the pixels that moved) or, without a hint, the wider end.  The hand's
-    half-width is the largest inscribed radius of the blob (distance
-    transform); the hand centre is the centroid of the blob pixels within
-    ``hand_length_radii`` half-widths of that end along the axis.  A compact
-    blob (elongation below ``elongation_min``) is the hand alone: its centroid.
-    An arm entering the image across a border has its root there: then the
-    hand is the free end, whatever the hint.  Pixels set in ``exclude`` (known
-    still distractors the hand touches) are left out.  Where the end is not
-    decided by a border, the opposite end's estimate is appended to ``other``
-    (the tracker compares how much each end moves).
+    ``ends[0]``/``ends[1]``: hand-centre estimates at the two ends of the blob's
+    principal axis (centroid of the pixels within ``hand_length_radii``
+    half-widths of that end); equal to the centroid for a compact blob.
+    ``on_border``: whether each end touches the image border (an arm entering
+    the image has its root there).  ``length``: the blob's extent along the axis.
     """
-    x0, y0, w, h = blob.bbox
-    inside = labels[y0:y0 + h, x0:x0 + w] == blob.label
-    if exclude is not None:
-        rest = inside & (exclude[y0:y0 + h, x0:x0 + w] == 0)
-        if rest.sum() >= 0.2 * blob.area:
-            inside = rest
+
+    blob: Blob
+    centroid: np.ndarray
+    ends: np.ndarray  # (2, 2)
+    on_border: tuple[bool, bool]
+    elongated: bool
+    half_width: float
+    length: float
+
+
+def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
+                 offset: tuple[int, int] = (0, 0)) -> ArmGeometry:
+    """Both candidate hand points of a skin blob (see :class:`ArmGeometry`).
+
+    ``labels`` and ``blob`` are in the coordinates of a region whose top-left
+    pixel is ``offset`` in the full frame of shape ``image_shape`` (H, W).
+    The hand's half-width is the largest inscribed radius of the blob
+    (distance transform).
+    """
+    bx, by, w, h = blob.bbox
+    ox, oy = offset
+    inside = labels[by:by + h, bx:bx + w] == blob.label
     roi = np.zeros((h + 2, w + 2), np.uint8)
     roi[1:-1, 1:-1] = inside
-    dist = cv2.distanceTransform(roi, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    r_max = float(dist.max())
+    r_max = float(cv2.distanceTransform(roi, cv2.DIST_L2, 3).max())
     ys, xs = np.nonzero(inside)
-    if len(xs) == 0:
-        return blob.centroid.copy(), 0.0
-    pts = np.stack([xs + x0, ys + y0], axis=1).astype(np.float64)
+    pts = np.stack([xs + bx + ox, ys + by + oy], axis=1).astype(np.float64)
     c = pts.mean(axis=0)
     d = pts - c
     cov = d.T @ d / len(pts)
     vals, vecs = np.linalg.eigh(cov)
     if vals[1] <= cfg.elongation_min**2 * max(vals[0], 1e-9):
-        return c, r_max
+        return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0)
     axis = vecs[:, 1]
     s = d @ axis
     extent = cfg.hand_length_radii * max(r_max, 1.0)
     sel = [s >= s.max() - extent, s <= s.min() + extent]
-    ends = [pts[m].mean(axis=0) for m in sel]
+    ends = np.stack([pts[m].mean(axis=0) for m in sel])
     H, W = image_shape
-    on_border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
-    touches = [bool(on_border[m].any()) for m in sel]
-    if touches[0] != touches[1]:
-        # an arm entering the image: its root is on the border, the hand is the free end
-        return ends[1 if touches[0] else 0], r_max
+    border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
+    touches = (bool(border[sel[0]].any()), bool(border[sel[1]].any()))
+    return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()))
+
+
+def locate_hand(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
+                hint: Optional[np.ndarray] = None) -> tuple[np.ndarray, float]:
+    """The hand's centre in one skin blob without a track, and the hand's half-width (px).
+
+    A compact blob is the hand alone (its centroid).  Of an elongated blob's
+    two ends the hand is the free one when the other touches the image
+    border, else the end nearer ``hint``, else the lower end when
+    ``cfg.root_from_top`` (the arm comes from the person behind the table).
+    """
+    g = arm_geometry(labels, blob, image_shape, cfg)
+    if not g.elongated:
+        return g.centroid, g.half_width
+    return g.ends[_initial_end(g, hint, cfg)], g.half_width
+
+
+def _initial_end(g: ArmGeometry, hint: Optional[np.ndarray], cfg: HandTrackerConfig) -> int:
+    """Index of the hand end of an arm blob without a track.
+
+    The free end when the other touches the image border; else, with
+    ``cfg.root_from_top``, the lower end when the ends' heights differ by more
+    than a fifth of the blob's length (a hand on or above the table is below
+    the elbow, which is higher up and farther back); else the end nearer ``hint``.
+    """
+    if g.on_border[0] != g.on_border[1]:
+        return 1 if g.on_border[0] else 0
+    dy = float(g.ends[1][1] - g.ends[0][1])
+    if cfg.root_from_top and abs(dy) > 0.2 * g.length:
+        return int(dy > 0)
     if hint is not None:
-        pick = int(np.sum((ends[1] - hint) ** 2) < np.sum((ends[0] - hint) ** 2))
-    else:
-        iy, ix = np.unravel_index(int(np.argmax(dist)), dist.shape)
-        pick = int(float((np.array([ix + x0, iy + y0]) - c) @ axis) < 0)
-    if other is not None:
-        other.append(ends[1 - pick])
-    return ends[pick], r_max
+        return int(np.sum((g.ends[1] - hint) ** 2) < np.sum((g.ends[0] - hint) ** 2))
+    return int(dy > 0) if cfg.root_from_top else 0
+
+
+@dataclass
+class _Candidate:
+    """A blob followed during the search, with its recent hand points (frame, xy)."""
+
+    xy: np.ndarray
+    root: Optional[np.ndarray]
+    area: int
+    origin: np.ndarray
+    history: list
+    hits: int = 1
+    label: int = 0
+    motion: float = 0.0  # summed fraction of its pixels that changed from the previous frame
+    half_width: float = 0.0
+    bbox: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
 class HandTracker:
     """Skin-colour hand detector with a constant-velocity Kalman tracker (Li et al. II-A).
 
     Feed frames in order with :meth:`step`; each returns a :class:`HandObservation`.
+    Offline callers also take :meth:`pop_revisions` (positions of earlier,
+    searched frames found by the backward pass) and call :meth:`finish` at the end.
     """
 
     def __init__(self, width: int, height: int, config: Optional[HandTrackerConfig] = None,
-                 skin: Optional[AdaptiveSkinModel] = None):
+                 skin: Optional[AdaptiveSkinModel] = None, scene: Optional[np.ndarray] = None):
         if width <= 0 or height <= 0:
             raise ValueError(f"image size must be positive, got {width}x{height}")
         self.width, self.height = int(width), int(height)
         self.cfg = config or HandTrackerConfig()
         self.skin = skin or AdaptiveSkinModel()
+        self.scene = StaticSceneModel(threshold=self.cfg.scene_threshold, spread_factor=self.cfg.scene_spread_factor,
+                                      rate=self.cfg.scene_rate, absorb_rate=self.cfg.scene_absorb_rate,
+                                      update_every=self.cfg.scene_update_every, initial=scene)
+        self._grey: Optional[np.ndarray] = None
+        self._still_age = np.zeros((self.height, self.width), np.uint8)  # frames each pixel has not changed
         area = self.width * self.height
         self.min_area = max(4, int(self.cfg.min_blob_frac * area))
         self.max_area = int(self.cfg.max_blob_frac * area)
@@ -187,23 +258,26 @@ class HandTracker:
         self.coast = 0
         self.frame = -1
         self.candidates: list[_Candidate] = []
-        self.search_frames = 0
-        self.distractors: list[_Candidate] = []
-        self._distractor_mask: Optional[np.ndarray] = None
-        self._mask: Optional[np.ndarray] = None
         self._since_loss = False
-        self._assigned_label = 0
-        self._last_labels: Optional[np.ndarray] = None
-        self._last_assigned = 0
         self._prev_grey: Optional[np.ndarray] = None
-        self._palm_radii: list[float] = []
-        self._palm_r = 0.0
         self.frames_tracked = 0  # measured frames since the (last) acquisition
         self.steady = 0  # consecutive frames in state TRACKING
-        self._ends: Optional[list[np.ndarray]] = None  # [hand end, other end] of the tracked blob
-        self._end_motion = [0.0, 0.0]
         self.track_area = 0.0  # running mean of the tracked blob's area (px)
-        self.last_mask: Optional[np.ndarray] = None
+        self.root: Optional[np.ndarray] = None  # the tracked arm's root end (px), None for a compact blob
+        self.anchor: Optional[np.ndarray] = None  # running mean of the root end
+        self.anchor_n = 0
+        self._swap_votes = 0
+        self._swapped = False
+        self._end_motion = [0.0, 0.0]
+        self._last_ends: Optional[np.ndarray] = None
+        self._palm_r = 0.0
+        self._region: tuple[int, int, int, int] = (0, 0, self.width, self.height)  # x0, y0, x1, y1 of the last segmentation
+        self._labels: Optional[np.ndarray] = None
+        self._assigned: Optional[Blob] = None  # blob (region coordinates) assigned to the hand this frame
+        self._arm_box: Optional[tuple[int, int, int, int]] = None  # full-frame box of the last assigned blob
+        self._buffer: list[tuple[int, np.ndarray, np.ndarray]] = []  # (frame, BGR, scene gain) while searching
+        self._pending: Optional[dict] = None  # a backward pass waiting for its delay
+        self._revisions: dict[int, tuple[float, float]] = {}
 
     # -- Kalman filter ----------------------------------------------------------
 
@@ -221,293 +295,386 @@ class HandTracker:
         kf.P = np.diag([self.cfg.meas_std_px**2] * 2 + [10.0**2] * 2)
         return kf
 
+    # -- segmentation -------------------------------------------------------------
+
+    def _segment(self, frame_bgr: np.ndarray, region: tuple[int, int, int, int], gain: Optional[np.ndarray] = None,
+                 use_scene: bool = True) -> tuple[np.ndarray, list[Blob]]:
+        """Skin AND foreground in ``region`` (x0, y0, x1, y1): label image and blobs, in region coordinates."""
+        x0, y0, x1, y1 = region
+        crop = frame_bgr[y0:y1, x0:x1]
+        mask = self.skin.mask(crop)
+        if use_scene:
+            mask = cv2.bitwise_and(mask, self.scene.foreground(crop, x0, y0, gain))
+        labels, blobs = find_blobs(clean_mask(mask), self.min_area)
+        return labels, [b for b in blobs if b.area <= self.max_area]
+
+    def _tracking_region(self) -> tuple[int, int, int, int]:
+        """Box around the prediction and the arm's last extent (shifted by the velocity), with a margin."""
+        assert self.kf is not None
+        px, py, vx, vy = self.kf.x
+        m = self.cfg.roi_margin_px + int(min(self.cfg.max_gate_px, 3.0 * math.sqrt(max(self.kf.P[0, 0], self.kf.P[1, 1]))))
+        xs, ys = [px - m, px + m], [py - m, py + m]
+        if self._arm_box is not None:
+            ax0, ay0, ax1, ay1 = self._arm_box
+            xs += [ax0 + vx - self.cfg.roi_margin_px, ax1 + vx + self.cfg.roi_margin_px]
+            ys += [ay0 + vy - self.cfg.roi_margin_px, ay1 + vy + self.cfg.roi_margin_px]
+        x0, x1 = max(0, int(min(xs))), min(self.width, int(math.ceil(max(xs))) + 1)
+        y0, y1 = max(0, int(min(ys))), min(self.height, int(math.ceil(max(ys))) + 1)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return (0, 0, self.width, self.height)
+        return (x0, y0, x1, y1)
+
+    def _touches_region_edge(self, blob: Blob, region: tuple[int, int, int, int]) -> bool:
+        x0, y0, x1, y1 = region
+        bx, by, w, h = blob.bbox
+        return (bx == 0 and x0 > 0) or (by == 0 and y0 > 0) or (bx + w >= x1 - x0 and x1 < self.width) \
+            or (by + h >= y1 - y0 and y1 < self.height)
+
     # -- per frame --------------------------------------------------------------
 
     def step(self, frame_bgr: np.ndarray) -> HandObservation:
         """Process the next frame."""
-        if frame_bgr.shape[:2] != (self.height, self.width):
-            raise ValueError(f"frame is {frame_bgr.shape[1]}x{frame_bgr.shape[0]}, tracker expects {self.width}x{self.height}")
+        if frame_bgr.ndim != 3 or frame_bgr.shape[:2] != (self.height, self.width):
+            raise ValueError(f"frame is {frame_bgr.shape[1] if frame_bgr.ndim > 1 else '?'}x{frame_bgr.shape[0]}, "
+                             f"tracker expects {self.width}x{self.height}")
         self.frame += 1
-        mask = clean_mask(self.skin.mask(frame_bgr))
-        self.last_mask = mask
-        self._mask = mask
-        labels, blobs = find_blobs(mask, self.min_area)
-        blobs = [b for b in blobs if b.area <= self.max_area]
+        self.scene.observe(frame_bgr)
+        self._assigned = None
         if self.kf is None:
+            self._buffer.append((self.frame, frame_bgr.copy(), self.scene.gain.copy()))
+            if len(self._buffer) > self.cfg.backfill_frames:
+                self._buffer.pop(0)
+            region = (0, 0, self.width, self.height)
+            labels, blobs = self._segment(frame_bgr, region)
             obs = self._search(labels, blobs, cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2GRAY))
         else:
-            obs = self._track(labels, blobs)
-        self._maybe_adapt(frame_bgr, labels, obs)
-        self._last_labels = labels
-        self._last_assigned = self._assigned_label if obs.measured else 0
+            region = self._tracking_region()
+            labels, blobs = self._segment(frame_bgr, region)
+            obs = self._track(labels, blobs, region)
+            if obs is None:  # the arm reaches beyond the region: segment the whole frame
+                region = (0, 0, self.width, self.height)
+                labels, blobs = self._segment(frame_bgr, region)
+                obs = self._track(labels, blobs, region, final=True)
+        self._region, self._labels = region, labels
+        self._update_still_age(frame_bgr)
+        self._maybe_adapt(frame_bgr, labels, region, obs)
+        if self.scene.update_due:
+            self.scene.update(frame_bgr, self._claimed_mask(obs), self._still_mask())
+        if self._pending is not None and self.frame >= self._pending["due"]:
+            self._run_backfill()
         return obs
 
-    def _hand_points(self, labels: np.ndarray, blobs: list[Blob], hint: Optional[np.ndarray]) -> list[np.ndarray]:
-        shape = (self.height, self.width)
-        exclude = self.distractor_mask()
-        located = [locate_hand(labels, b, shape, self.cfg, hint if self.cfg.end_by_hint else None, exclude) for b in blobs]
-        self._palm_radii = [r for _, r in located]
-        return [p for p, _ in located]
+    def finish(self) -> None:
+        """Run a backward pass that is still waiting (call after the last frame)."""
+        if self._pending is not None:
+            self._run_backfill()
+        self._buffer = []
 
-    def _is_distractor(self, xy: np.ndarray, area: int) -> bool:
-        for d in self.distractors:
-            if d.still >= self.cfg.distractor_frames and np.linalg.norm(d.xy - xy) <= max(self.cfg.min_gate_px, 0.5 * math.sqrt(d.area)) \
-                    and 0.5 <= area / max(d.area, 1) <= 2.0:
-                return True
-        return False
+    def pop_revisions(self) -> dict[int, tuple[float, float]]:
+        """Hand positions found for earlier frames (that were reported without one) since the last call."""
+        out, self._revisions = self._revisions, {}
+        return out
 
-    def _update_distractors(self, labels: np.ndarray, blobs: list[Blob], skip: Optional[int]) -> None:
-        """Remember blobs that stay still while not tracked (faces, skin-coloured objects).
-
-        A remembered distractor survives ``max_coast`` frames unseen (the hand
-        may cover it or merge with it); its pixels, kept while it is still, are
-        cut out of a hand blob that touches it.
-        """
-        kept: list[_Candidate] = []
-        used: set[int] = set()
-        for i, b in enumerate(blobs):
-            if i == skip:
-                continue
-            best = None
-            for j, d in enumerate(self.distractors):
-                if j in used:
-                    continue
-                dist = float(np.linalg.norm(d.xy - b.centroid))
-                if dist <= max(self.cfg.min_gate_px, 0.5 * math.sqrt(d.area)) and 0.5 <= b.area / max(d.area, 1) <= 2.0 \
-                        and (best is None or dist < best[0]):
-                    best = (dist, j)
-            if best is not None:
-                used.add(best[1])
-                d = self.distractors[best[1]]
-                # still = close to where it settled (an anchor), so slow drift does not count as still
-                if d.origin is not None and np.linalg.norm(b.centroid - d.origin) <= self.cfg.distractor_still_px:
-                    d.still += 1
-                else:
-                    d.still = 0
-                    d.origin = b.centroid.copy()
-                d.xy = b.centroid.copy()
-                d.area = b.area
-                d.missed = 0
-                if d.still >= self.cfg.distractor_frames and (d.pixels is None or d.still % 10 == 0):
-                    x0, y0, w, h = b.bbox
-                    ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == b.label)
-                    d.pixels = np.stack([xs + x0, ys + y0], axis=1)
-                elif d.still == 0:
-                    d.pixels = None
-                kept.append(d)
-            else:
-                kept.append(_Candidate(b.centroid.copy(), b.area, origin=b.centroid.copy()))
-        for j, d in enumerate(self.distractors):
-            if j in used or d.still < self.cfg.distractor_frames:
-                continue
-            # not matched as a blob of its own (the hand may have merged with it): it stays
-            # while its pixels are still skin-coloured in the mask
-            if d.pixels is not None and self._mask is not None:
-                present = float(np.count_nonzero(self._mask[d.pixels[:, 1], d.pixels[:, 0]])) / max(len(d.pixels), 1)
-                d.missed = 0 if present >= 0.5 else d.missed + 1
-            else:
-                d.missed += 1
-            if d.missed <= self.cfg.max_coast:
-                kept.append(d)
-        self.distractors = kept
-        self._distractor_mask = None
-
-    def _inside_distractors(self, labels: np.ndarray, blob: Blob) -> float:
-        """Fraction of a blob's pixels that lie on remembered still distractors."""
-        m = self.distractor_mask()
-        if m is None:
-            return 0.0
-        x0, y0, w, h = blob.bbox
-        roi = labels[y0:y0 + h, x0:x0 + w] == blob.label
-        return float(np.count_nonzero(roi & (m[y0:y0 + h, x0:x0 + w] > 0))) / max(blob.area, 1)
-
-    def distractor_mask(self) -> Optional[np.ndarray]:
-        """uint8 mask of the pixels of the still distractors remembered (None if there are none)."""
-        if self._distractor_mask is None:
-            still = [d for d in self.distractors if d.pixels is not None]
-            if not still:
-                return None
-            m = np.zeros((self.height, self.width), np.uint8)
-            for d in still:
-                m[d.pixels[:, 1], d.pixels[:, 0]] = 255
-            self._distractor_mask = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5)))
-        return self._distractor_mask
+    # -- acquisition ---------------------------------------------------------------
 
     def _search(self, labels: np.ndarray, blobs: list[Blob], grey: np.ndarray) -> HandObservation:
         """Collect candidates; confirm the one that keeps being seen and moves (the operative hand).
 
-        Motion is measured by frame differencing inside each blob's box (the
-        fraction of its area whose grey value changed by more than
-        ``motion_grey``), so a blob whose outline merely flickers with noise at
-        the colour threshold does not count as moving.
+        The hand end of an arm blob is the end nearer the centroid of the
+        blob's pixels that changed since the previous frame (the hand moves
+        more than the elbow), else the end away from where arms come from.
         """
-        self.search_frames += 1
         changed = None
         if self._prev_grey is not None:
-            changed = cv2.absdiff(grey, self._prev_grey) > self.cfg.motion_grey
+            changed = cv2.absdiff(grey, self._prev_grey) > 20
         self._prev_grey = grey
-        # the hand is the part of a moving arm blob that moves most: the centroid of
-        # its changed pixels picks the hand end of a hand-plus-forearm blob
-        hints: list[Optional[np.ndarray]] = []
-        motions: list[float] = []
+        shape = (self.height, self.width)
+        new: list[_Candidate] = []
         for b in blobs:
+            g = arm_geometry(labels, b, shape, self.cfg)
             hint, motion = None, 0.0
             if changed is not None:
                 x0, y0, w, h = b.bbox
                 ys, xs = np.nonzero(changed[y0:y0 + h, x0:x0 + w] & (labels[y0:y0 + h, x0:x0 + w] == b.label))
-                motion = float(len(xs)) / max(b.area, 1)
-                if len(xs) >= 3:
+                motion = len(xs) / max(b.area, 1)
+                if len(xs) >= 3 and g.elongated:
                     hint = np.array([xs.mean() + x0, ys.mean() + y0])
-            hints.append(hint)
-            motions.append(motion)
-        shape = (self.height, self.width)
-        exclude = self.distractor_mask()
-        located = [locate_hand(labels, b, shape, self.cfg, h if self.cfg.end_by_hint else None, exclude) for b, h in zip(blobs, hints)]
-        pts = [p for p, _ in located]
-        self._palm_radii = [r for _, r in located]
-        new: list[_Candidate] = []
-        for b, p, r, motion in zip(blobs, pts, self._palm_radii, motions):
-            if self._is_distractor(b.centroid, b.area):
-                continue
-            prev = min(self.candidates, key=lambda c: float(np.linalg.norm(c.xy - p)), default=None)
+            prev = min(self.candidates, key=lambda c: float(np.linalg.norm(c.xy - g.centroid)), default=None)
+            if prev is not None and prev.root is not None and g.elongated and hint is None:
+                hint = prev.xy  # continuity with the candidate's hand end
+            i = _initial_end(g, hint, self.cfg) if g.elongated else 0
+            p, root = g.ends[i], (g.ends[1 - i] if g.elongated else None)
             if prev is not None and np.linalg.norm(prev.xy - p) <= self.cfg.max_gate_px:
-                c = _Candidate(p, b.area, prev.hits + 1, label=b.label, palm_r=r)
-                c.origin = prev.origin
-                c.path = float(np.linalg.norm(p - c.origin))  # net, so pixel jitter does not add up
-                c.motion = prev.motion + motion
+                c = _Candidate(p, root, b.area, prev.origin, prev.history + [(self.frame, p)], prev.hits + 1, b.label,
+                               prev.motion + motion)
             else:
-                c = _Candidate(p, b.area, label=b.label, palm_r=r)
-                c.origin = p.copy()
+                c = _Candidate(p, root, b.area, p.copy(), [(self.frame, p)], 1, b.label, motion)
+            c.half_width, c.bbox = g.half_width, b.bbox
             new.append(c)
         self.candidates = new
-        self._update_distractors(labels, blobs, None)
-        ready = [c for c in new if c.hits >= self.cfg.confirm_frames]
-        moving = [c for c in ready if c.path >= self.cfg.min_motion_px and c.motion >= self.cfg.min_motion_fraction]
-        chosen = max(moving, key=lambda c: c.motion, default=None)
-        if chosen is None and self.search_frames >= self.cfg.patience_frames and ready:
-            chosen = max(ready, key=lambda c: c.area)
+        ready = [c for c in new if c.hits >= self.cfg.confirm_frames and c.motion >= self.cfg.min_motion_fraction
+                 and np.linalg.norm(c.xy - c.origin) >= self.cfg.min_motion_px]
+        chosen = max(ready, key=lambda c: c.motion, default=None)
+        if chosen is None and self.scene.initial is not None:
+            # the scene holds no hand: skin foreground that persists is the hand, moving or not
+            still = [c for c in new if c.hits >= self.cfg.still_confirm_frames]
+            chosen = max(still, key=lambda c: c.area, default=None)
         if chosen is None:
             return HandObservation(self.frame, TrackStatus.SEARCHING, None, False)
         self.kf = self._new_filter(chosen.xy)
-        self._ends = None
+        if len(chosen.history) >= 2:
+            (f0, p0), (f1, p1) = chosen.history[-2], chosen.history[-1]
+            self.kf.x[2:] = (p1 - p0) / max(f1 - f0, 1)
         self.frames_tracked = 0
         self._prev_grey = None
         self.candidates = []
-        self.search_frames = 0
         self.coast = 0
+        self.root = chosen.root
+        self.anchor, self.anchor_n, self._swap_votes = None, 0, 0
+        self._last_ends = None
         status = TrackStatus.REFOUND if self._since_loss else TrackStatus.TRACKING
         self.status = status
-        xy = (float(chosen.xy[0]), float(chosen.xy[1]))
-        self._assigned_label = chosen.label
-        self._palm_r = chosen.palm_r
+        self._assigned = next((b for b in blobs if b.label == chosen.label), None)
+        bx, by, bw, bh = chosen.bbox
+        self._arm_box = (bx, by, bx + bw, by + bh)
+        self._palm_r = chosen.half_width
         self.track_area = float(chosen.area)
+        # the candidate's own earlier frames, then a backward pass through the searched frames before them
+        for f, p in chosen.history[:-1]:
+            self._revisions[f] = (float(p[0]), float(p[1]))
+        first_f, first_p = chosen.history[0]
+        older = [item for item in self._buffer if item[0] < first_f]
+        self._buffer = []
+        if older:
+            self._pending = {"due": self.frame + self.cfg.backfill_delay, "frames": older, "xy": first_p.copy(),
+                             "root": None if chosen.root is None else chosen.root.copy()}
+        xy = (float(chosen.xy[0]), float(chosen.xy[1]))
         return HandObservation(self.frame, status, xy, True, chosen.area, self.cfg.min_gate_px)
 
-    def _track(self, labels: np.ndarray, blobs: list[Blob]) -> HandObservation:
+    def _run_backfill(self) -> None:
+        """Track the hand backwards through the frames searched before an acquisition (see module docstring).
+
+        Each earlier frame takes the skin-and-foreground blob whose hand end
+        (ends assigned by continuity with the later frame's hand and root) is
+        within ``backfill_gate_px`` of the later frame's hand; where the hand
+        rested still for long the scene model may not tell it from the scene,
+        so the plain skin blobs are tried next.  Stops after
+        ``backfill_misses`` frames without a blob.
+        """
+        job, self._pending = self._pending, None
+        xy, root = job["xy"], job["root"]
+        misses = 0
+        shape = (self.height, self.width)
+        for f, frame, gain in reversed(job["frames"]):
+            reach = self.cfg.backfill_gate_px + self.cfg.roi_margin_px
+            pts = [xy] if root is None else [xy, root]
+            x0 = max(0, int(min(p[0] for p in pts) - reach))
+            y0 = max(0, int(min(p[1] for p in pts) - reach))
+            x1 = min(self.width, int(max(p[0] for p in pts) + reach) + 1)
+            y1 = min(self.height, int(max(p[1] for p in pts) + reach) + 1)
+            found = None
+            for use_scene in (True, False):
+                labels, blobs = self._segment(frame, (x0, y0, x1, y1), gain, use_scene)
+                best = None
+                for b in blobs:
+                    g = arm_geometry(labels, b, shape, self.cfg, (x0, y0))
+                    i = self._continuing_end(g, xy, root)
+                    d = float(np.linalg.norm(g.ends[i] - xy))
+                    if d <= self.cfg.backfill_gate_px and (best is None or d < best[0]):
+                        best = (d, g.ends[i], g.ends[1 - i] if g.elongated else None)
+                if best is not None:
+                    found = best
+                    break
+            if found is None:
+                misses += 1
+                if misses > self.cfg.backfill_misses:
+                    break
+                continue
+            misses = 0
+            xy, root = found[1], (found[2] if found[2] is not None else root)
+            self._revisions[f] = (float(xy[0]), float(xy[1]))
+
+    # -- tracking --------------------------------------------------------------------
+
+    def _continuing_end(self, g: ArmGeometry, hand: np.ndarray, root: Optional[np.ndarray]) -> int:
+        """Index of the end that continues the hand: border rule, else the cheaper assignment of both ends."""
+        if not g.elongated:
+            return 0
+        if g.on_border[0] != g.on_border[1]:
+            return 1 if g.on_border[0] else 0
+        cost = [float(np.sum((g.ends[i] - hand) ** 2)) for i in (0, 1)]
+        if root is not None:
+            cost[0] += float(np.sum((g.ends[1] - root) ** 2))
+            cost[1] += float(np.sum((g.ends[0] - root) ** 2))
+        return int(cost[1] < cost[0])
+
+    def _track(self, labels: np.ndarray, blobs: list[Blob], region: tuple[int, int, int, int],
+               final: bool = False) -> Optional[HandObservation]:
         kf = self.kf
         assert kf is not None
+        x_prior, P_prior = kf.x.copy(), kf.P.copy()
         kf.predict()
         pred = kf.x[:2].copy()
+        pred_root = None if self.root is None else self.root + kf.x[2:] * 0.5
         S = kf.H @ kf.P @ kf.H.T + kf.R
         S_inv = np.linalg.inv(S)
         gate_px = float(np.sqrt(self.cfg.gate_chi2 * np.max(np.linalg.eigvalsh(S))))
         gate_px = min(max(gate_px, self.cfg.min_gate_px), self.cfg.max_gate_px)
-        # only blobs whose box comes within the largest gate can continue the track
+        ox, oy = region[0], region[1]
+        shape = (self.height, self.width)
         reach = self.cfg.max_gate_px
-        near = [i for i, b in enumerate(blobs)
-                if b.bbox[0] - reach <= pred[0] <= b.bbox[0] + b.bbox[2] + reach
-                and b.bbox[1] - reach <= pred[1] <= b.bbox[1] + b.bbox[3] + reach]
-        near_pts = self._hand_points(labels, [blobs[i] for i in near], pred)
-        radii = self._palm_radii
-        pts: list[Optional[np.ndarray]] = [None] * len(blobs)
-        self._palm_radii = [0.0] * len(blobs)
-        for i, p, r in zip(near, near_pts, radii):
-            pts[i] = p
-            self._palm_radii[i] = r
-        best_i, best_d2 = None, math.inf
-        for i, (b, p) in enumerate(zip(blobs, pts)):
-            if p is None:
+        best = None
+        for b in blobs:
+            bx, by, bw, bh = b.bbox
+            if not (bx + ox - reach <= pred[0] <= bx + ox + bw + reach and by + oy - reach <= pred[1] <= by + oy + bh + reach):
                 continue
-            r = p - pred
+            g = arm_geometry(labels, b, shape, self.cfg, (ox, oy))
+            i = self._continuing_end(g, pred, pred_root)
+            r = g.ends[i] - pred
             d2 = float(r @ S_inv @ r)
             dist = float(np.linalg.norm(r))
-            inside = (d2 <= self.cfg.gate_chi2 or dist <= self.cfg.min_gate_px) and dist <= self.cfg.max_gate_px
-            if not inside:
+            if not ((d2 <= self.cfg.gate_chi2 or dist <= self.cfg.min_gate_px) and dist <= self.cfg.max_gate_px):
                 continue
-            if self._is_distractor(b.centroid, b.area) and dist > self.cfg.min_gate_px:
-                continue  # a still, known non-hand blob may not steal the track from afar
-            if self._inside_distractors(labels, b) > 0.5:
-                continue  # a fragment of a known distractor (partly covered)
             if b.area < self.cfg.min_area_ratio * self.track_area and dist > self.cfg.min_gate_px:
                 continue  # far too small to be the hand that was tracked
-            if d2 < best_d2:
-                best_i, best_d2 = i, d2
-        self._update_distractors(labels, blobs, best_i)
-        if best_i is not None:
-            z = pts[best_i]
-            other: list[np.ndarray] = []
-            locate_hand(labels, blobs[best_i], (self.height, self.width), self.cfg, z, self.distractor_mask(), other)
-            if self._check_end_swap(z, other[0] if other else None):
-                z = other[0]
+            if best is None or d2 < best[0]:
+                best = (d2, g, i)
+        if best is not None and not final and self._touches_region_edge(best[1].blob, region):
+            kf.x, kf.P = x_prior, P_prior  # redo on the full frame
+            return None
+        if best is not None:
+            _, g, i = best
+            i = self._check_end_swap(g, i)
+            z = g.ends[i]
+            if self._swapped:
                 kf.x[:2] = z
                 kf.x[2:] = 0.0
                 kf.P = np.diag([self.cfg.meas_std_px**2] * 2 + [10.0**2] * 2)
             kf.update(z)
+            self.root = g.ends[1 - i].copy() if g.elongated else None
+            if self.root is not None:
+                if self.anchor is None:
+                    self.anchor = self.root.copy()
+                else:
+                    self.anchor += self.cfg.anchor_rate * (self.root - self.anchor)
+                self.anchor_n += 1
             refound = self.status in (TrackStatus.OCCLUDED, TrackStatus.LOST) or (self.status == TrackStatus.REFOUND and self.coast > 0)
             self.coast = 0
             self.status = TrackStatus.REFOUND if refound else TrackStatus.TRACKING
-            self._assigned_label = blobs[best_i].label
-            self._palm_r = self._palm_radii[best_i]
-            self.track_area = 0.8 * self.track_area + 0.2 * blobs[best_i].area
-            return HandObservation(self.frame, self.status, (float(kf.x[0]), float(kf.x[1])), True, blobs[best_i].area, gate_px)
+            self._assigned = g.blob
+            bx, by, bw, bh = g.blob.bbox
+            self._arm_box = (bx + ox, by + oy, bx + ox + bw, by + oy + bh)
+            self._palm_r = g.half_width
+            self.track_area = 0.8 * self.track_area + 0.2 * g.blob.area
+            return HandObservation(self.frame, self.status, (float(kf.x[0]), float(kf.x[1])), True, g.blob.area, gate_px)
         self.coast += 1
+        self._swap_votes = 0
         if self.coast > self.cfg.max_coast or not (-gate_px <= pred[0] <= self.width + gate_px and -gate_px <= pred[1] <= self.height + gate_px):
             self.kf = None
             self.status = TrackStatus.LOST
             self._since_loss = True
             self.candidates = []
+            self._arm_box = None
+            self._prev_grey = None
             return HandObservation(self.frame, TrackStatus.LOST, None, False, 0, gate_px)
         self.status = TrackStatus.OCCLUDED
         x = float(np.clip(pred[0], 0, self.width - 1))
         y = float(np.clip(pred[1], 0, self.height - 1))
         return HandObservation(self.frame, TrackStatus.OCCLUDED, (x, y), False, 0, gate_px)
 
-    def _check_end_swap(self, hand_end: np.ndarray, other_end: Optional[np.ndarray]) -> bool:
-        """Keep the track on the arm's moving end.
+    def _check_end_swap(self, g: ArmGeometry, i: int) -> int:
+        """Keep the track on the arm's hand end; returns the (possibly swapped) hand-end index.
 
-        The hand is the distal end of the arm and moves more than the elbow
-        end of the skin blob.  Both ends' motion is accumulated with
-        exponential forgetting; when the end not tracked has moved clearly
-        more, the track switches to it (True is returned).
+        A swap needs ``end_swap_frames`` consecutive votes.  Once the root
+        anchor is trusted it decides (the hand end is the one farther from
+        where the arm comes from); before that, with ``end_swap_by_motion``,
+        the ends' motion does (the hand moves more than the elbow end; both
+        ends' motion is summed with exponential forgetting).  Motion is off by
+        default: a hand hidden behind an object leaves the visible end still
+        while the elbow moves.
         """
-        if other_end is None:
-            self._ends = None
-            return False
-        if self._ends is None:
-            self._ends = [hand_end.copy(), other_end.copy()]
+        self._swapped = False
+        if not g.elongated or g.on_border[0] != g.on_border[1]:
+            self._last_ends = None
+            self._swap_votes = 0
+            return i
+        hand, other = g.ends[i], g.ends[1 - i]
+        vote = False
+        anchored = self.anchor is not None and self.anchor_n >= self.cfg.anchor_min_frames
+        if anchored:
+            margin = self.cfg.anchor_margin * g.length
+            # the tracked end is nearer where the arm comes from than the other end: it is the elbow end
+            vote = float(np.linalg.norm(hand - self.anchor)) + margin < float(np.linalg.norm(other - self.anchor))
+        if self._last_ends is not None and not anchored and self.cfg.end_swap_by_motion:
+            a = self.cfg.end_motion_decay
+            self._end_motion[0] = a * self._end_motion[0] + float(np.linalg.norm(hand - self._last_ends[0]))
+            self._end_motion[1] = a * self._end_motion[1] + float(np.linalg.norm(other - self._last_ends[1]))
+            if self._end_motion[1] > self.cfg.end_swap_ratio * self._end_motion[0] + self.cfg.end_swap_px:
+                vote = True
+        else:
             self._end_motion = [0.0, 0.0]
-            return False
-        a = self.cfg.end_motion_decay
-        self._end_motion[0] = a * self._end_motion[0] + float(np.linalg.norm(hand_end - self._ends[0]))
-        self._end_motion[1] = a * self._end_motion[1] + float(np.linalg.norm(other_end - self._ends[1]))
-        self._ends = [hand_end.copy(), other_end.copy()]
-        if self._end_motion[1] > self.cfg.end_swap_ratio * self._end_motion[0] + self.cfg.end_swap_px:
-            self._ends.reverse()
-            self._end_motion.reverse()
-            return True
-        return False
+        self._last_ends = np.stack([hand, other])
+        self._swap_votes = self._swap_votes + 1 if vote else 0
+        if self._swap_votes < self.cfg.end_swap_frames:
+            return i
+        self._swap_votes = 0
+        self._swapped = True
+        self._last_ends = self._last_ends[::-1].copy()
+        self._end_motion.reverse()
+        if self.anchor is not None and np.linalg.norm(hand - self.anchor) < np.linalg.norm(other - self.anchor):
+            pass  # the anchor agrees with the swap
+        else:
+            self.anchor, self.anchor_n = None, 0  # the anchor was learnt on the wrong end
+        return 1 - i
 
-    def hand_mask(self) -> Optional[np.ndarray]:
-        """uint8 mask of the blob assigned to the hand in the last frame (None if none was)."""
-        if self._last_labels is None or self._last_assigned <= 0:
+    def _update_still_age(self, frame_bgr: np.ndarray) -> None:
+        """Frames each pixel's grey value has not changed by more than ``still_grey`` (saturating at 255)."""
+        grey = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2GRAY)
+        if self._grey is not None:
+            changed = cv2.compare(cv2.absdiff(grey, self._grey), self.cfg.still_grey, cv2.CMP_GT)
+            cv2.add(self._still_age, 1, self._still_age)
+            self._still_age[changed > 0] = 0
+        self._grey = grey
+
+    def _still_mask(self) -> np.ndarray:
+        return cv2.compare(self._still_age, self.cfg.still_frames, cv2.CMP_GE)
+
+    def _claimed_mask(self, obs: HandObservation) -> Optional[np.ndarray]:
+        """The pixels the scene model must not learn: the tracked hand itself, and arm pixels still changing.
+
+        Arm-blob pixels that have stood still for ``still_frames`` away from the
+        hand are not claimed: a resting forearm, or skin-coloured scene merged
+        with the blob (a board where an object stood in the frames the scene
+        was learnt from), then becomes scene.
+        """
+        blob = self.hand_mask()
+        if blob is None or obs.xy is None:
             return None
-        return (self._last_labels == self._last_assigned).astype(np.uint8) * 255
+        keep = cv2.bitwise_and(blob, cv2.bitwise_not(self._still_mask()))
+        r = max(4, int(round(self.cfg.claim_radii * max(self._palm_r, 1.0))))
+        disk = np.zeros_like(blob)
+        cv2.circle(disk, (int(round(obs.xy[0])), int(round(obs.xy[1]))), r, 255, -1)
+        keep |= blob & disk
+        return cv2.dilate(keep, cv2.getStructuringElement(cv2.MORPH_RECT, (5, 5)))
+
+    def hand_mask(self, dilate: int = 0) -> Optional[np.ndarray]:
+        """Full-frame uint8 mask of the blob assigned to the hand in the last frame (None if none was)."""
+        if self._assigned is None or self._labels is None:
+            return None
+        x0, y0, x1, y1 = self._region
+        out = np.zeros((self.height, self.width), np.uint8)
+        bx, by, bw, bh = self._assigned.bbox
+        sub = self._labels[by:by + bh, bx:bx + bw] == self._assigned.label
+        out[y0 + by:y0 + by + bh, x0 + bx:x0 + bx + bw][sub] = 255
+        if dilate > 1:
+            out = cv2.dilate(out, cv2.getStructuringElement(cv2.MORPH_RECT, (dilate, dilate)))
+        return out
 
     # -- colour adaptation ------------------------------------------------------
 
-    def _maybe_adapt(self, frame_bgr: np.ndarray, labels: np.ndarray, obs: HandObservation) -> None:
-        """Adapt the skin model to the tracked hand's pixels, the background model to the rest."""
-        if not obs.measured or obs.xy is None:
+    def _maybe_adapt(self, frame_bgr: np.ndarray, labels: np.ndarray, region: tuple[int, int, int, int], obs: HandObservation) -> None:
+        """Adapt the skin model to the tracked hand's inner pixels, the background model to the rest."""
+        if not obs.measured or obs.xy is None or self._assigned is None:
             self.steady = 0
             return
         self.frames_tracked += 1
@@ -515,27 +682,45 @@ class HandTracker:
         bootstrap = self.frames_tracked <= self.cfg.bootstrap_frames
         if not bootstrap and self.steady < self.cfg.adapt_after_steady:
             return  # a just re-found track may be on the wrong blob: do not learn its colour yet
-        if (self.frame % self.cfg.adapt_every == 0 or self.frames_tracked <= self.cfg.bootstrap_frames) and self._palm_r >= 1.5:
+        rx0, ry0 = region[0], region[1]
+        if (self.frame % self.cfg.adapt_every == 0 or bootstrap) and self._palm_r >= 1.5:
             # only the inner palm: pixels there are hand for sure, whatever the blob merged with
             x, y = obs.xy
             r = 0.8 * self._palm_r
-            x0, x1 = max(0, int(x - r)), min(self.width, int(x + r) + 2)
-            y0, y1 = max(0, int(y - r)), min(self.height, int(y + r) + 2)
-            yy, xx = np.mgrid[y0:y1, x0:x1]
-            sel = ((xx - x) ** 2 + (yy - y) ** 2 <= r * r) & (labels[y0:y1, x0:x1] == self._assigned_label)
-            # right after acquisition the prior is still wide: learn fast from the first frames
-            rate = self.cfg.bootstrap_rate if bootstrap else None
-            self.skin.adapt(frame_bgr[y0:y1, x0:x1][sel], min_pixels=8, rate=rate)
+            x0, x1 = max(rx0, int(x - r)), min(region[2], int(x + r) + 2)
+            y0, y1 = max(ry0, int(y - r)), min(region[3], int(y + r) + 2)
+            if x1 > x0 and y1 > y0:
+                yy, xx = np.mgrid[y0:y1, x0:x1]
+                sel = ((xx - x) ** 2 + (yy - y) ** 2 <= r * r) & (labels[y0 - ry0:y1 - ry0, x0 - rx0:x1 - rx0] == self._assigned.label)
+                self.skin.adapt(frame_bgr[y0:y1, x0:x1][sel], min_pixels=8, rate=self.cfg.bootstrap_rate if bootstrap else None)
             if self.frames_tracked == self.cfg.bootstrap_frames:
                 self.skin.anchor = self.skin.mean.copy()  # this person's skin: later drift is bounded around it
-        if self.frame % self.cfg.background_every == 0 and self._assigned_label > 0:
-            # only the tracked hand is left out: skin-coloured clutter belongs to the background
-            hand = (labels == self._assigned_label).astype(np.uint8) * 255
-            hand = cv2.dilate(hand, cv2.getStructuringElement(cv2.MORPH_RECT, (9, 9)))
-            self.skin.adapt_background(frame_bgr, hand)
+        if self.frame % self.cfg.background_every == 0:
+            # only the tracked arm is left out: skin-coloured clutter belongs to the background
+            self.skin.adapt_background(frame_bgr, self.hand_mask(dilate=9), stride=4)
 
 
-def track_hand(frames, width: int, height: int, config: Optional[HandTrackerConfig] = None) -> list[HandObservation]:
-    """Run a :class:`HandTracker` over an iterable of BGR frames."""
-    tracker = HandTracker(width, height, config)
-    return [tracker.step(f) for f in frames]
+def scene_sample_frames(frame_count: int, samples: int = 25) -> list[int]:
+    """Evenly spaced frame indices from which :func:`core.vision.skin.median_scene` learns a video's static scene."""
+    if frame_count <= 0:
+        return []
+    return sorted({int(round(x)) for x in np.linspace(0, frame_count - 1, min(samples, frame_count))})
+
+
+def track_hand(frames: Iterable[np.ndarray], width: int, height: int, config: Optional[HandTrackerConfig] = None) -> list[HandObservation]:
+    """Track the hand through a whole clip of BGR frames, offline.
+
+    The static scene is learnt first from the clip itself (median of
+    :func:`scene_sample_frames`), so a hand that rests still is foreground from
+    the first frame; frames searched before an acquisition get the backward
+    pass's positions (their ``status`` stays as reported, ``measured`` False).
+    """
+    clip = list(frames)
+    scene = median_scene([clip[i] for i in scene_sample_frames(len(clip))]) if clip else None
+    tracker = HandTracker(width, height, config, scene=scene)
+    out = [tracker.step(f) for f in clip]
+    tracker.finish()
+    for f, xy in tracker.pop_revisions().items():
+        if 0 <= f < len(out) and out[f].xy is None:
+            out[f] = HandObservation(f, out[f].status, xy, False)
+    return out

@@ -29,8 +29,9 @@ import numpy as np
 from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePackage, open_package, write_package
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
-from .hand_tracker import HandTracker, HandTrackerConfig
+from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
 from .objects import ObjectPresenceTracker, SiftObjectRecognizer, load_templates
+from .skin import median_scene
 
 TEMPLATES_DIR = "templates"
 
@@ -101,7 +102,9 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
     rows = []
     for cam in pkg.meta.cameras:
         src = sources[cam.id]
-        tracker = HandTracker(cam.width, cam.height, config)
+        # the static scene behind the hand, learnt from frames spread over the whole video
+        scene = median_scene([_read_frame(src, cam.id, f) for f in scene_sample_frames(T)]) if T > 0 else None
+        tracker = HandTracker(cam.width, cam.height, config, scene=scene)
         presence = ObjectPresenceTracker(cam.id, recognizer) if recognizer is not None else None
         xy = np.full((T, 2), np.nan)
         for f in range(T):
@@ -113,6 +116,10 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
                 presence.step(frame, tracker.hand_mask())
             if progress is not None:
                 progress(1)
+        tracker.finish()
+        for f, p in tracker.pop_revisions().items():
+            if 0 <= f < T and not np.isfinite(xy[f, 0]):
+                xy[f] = p  # found by the backward pass through the frames searched before an acquisition
         hand_xy[cam.id] = xy
         if presence is not None:
             rows.extend(presence.rows())

@@ -27,6 +27,7 @@ when the model has moved noticeably.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -55,9 +56,17 @@ def rg_chromaticity(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 _BIN_BGR = _bin_centres()
 _BIN_RG, _BIN_SUM = rg_chromaticity(_BIN_BGR)
+_BIN_RG32 = _BIN_RG.astype(np.float32)
 _BIN_SAT = np.hypot(_BIN_RG[:, 0] - 1 / 3, _BIN_RG[:, 1] - 1 / 3)
 _BIN_BG_CELL = (np.clip((_BIN_RG[:, 0] * BG_LEVELS).astype(int), 0, BG_LEVELS - 1) * BG_LEVELS
                 + np.clip((_BIN_RG[:, 1] * BG_LEVELS).astype(int), 0, BG_LEVELS - 1))
+
+@lru_cache(maxsize=8)
+def _usable_bins(lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lookup-table bins with a reliable chromaticity (intensity within [lo, hi], not grey): indices and their (r, g)."""
+    idx = np.nonzero((_BIN_SUM >= lo) & (_BIN_SUM <= hi) & (_BIN_SAT >= MIN_SATURATION))[0]
+    return idx, np.ascontiguousarray(_BIN_RG32[idx])
+
 
 #: A generic skin prior in (r, g): the skin locus of many skin tones under
 #: indoor light (r about 0.38..0.52, g about 0.28..0.35); wide on purpose, the
@@ -110,7 +119,7 @@ class AdaptiveSkinModel:
     _lut_cov: np.ndarray | None = field(default=None, repr=False)
     _bg_dirty: bool = field(default=True, repr=False)
     _calls_since_build: int = field(default=0, repr=False)
-    rebuild_interval: int = 10
+    rebuild_interval: int = 30
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, dtype=float).reshape(2)
@@ -203,24 +212,24 @@ class AdaptiveSkinModel:
         return self._lut
 
     def _build_lut(self) -> np.ndarray:
-        lo, hi = self.intensity_range
-        usable = (_BIN_SUM >= lo) & (_BIN_SUM <= hi) & (_BIN_SAT >= MIN_SATURATION)
+        usable, rg = _usable_bins(*self.intensity_range)
         inv = np.linalg.inv(self.cov)
-        dx = _BIN_RG[:, 0] - self.mean[0]
-        dy = _BIN_RG[:, 1] - self.mean[1]
-        d2 = inv[0, 0] * dx * dx + 2.0 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy
-        skin = usable & (d2 <= self.max_mahalanobis**2)
+        dx = rg[:, 0] - np.float32(self.mean[0])
+        dy = rg[:, 1] - np.float32(self.mean[1])
+        d2 = np.float32(inv[0, 0]) * dx * dx + np.float32(2.0 * inv[0, 1]) * dx * dy + np.float32(inv[1, 1]) * dy * dy
+        inside = d2 <= self.max_mahalanobis**2
+        cand, d2 = usable[inside], d2[inside]
         if self.background_hist is not None:
             # two-class Bayes decision: skin density (Gaussian, per histogram cell) vs background histogram
             cell = 1.0 / BG_LEVELS
             det = np.linalg.det(self.cov)
-            cand = np.nonzero(skin)[0]
-            p_skin = np.exp(-0.5 * d2[cand]) / (2 * np.pi * np.sqrt(det)) * cell * cell
+            p_skin = np.exp(-0.5 * d2) / (2 * np.pi * np.sqrt(det)) * cell * cell
             p_bg = self.background_hist.reshape(-1)[_BIN_BG_CELL[cand]]
-            skin[cand] = p_skin > self.background_weight * p_bg
-        table = (skin.astype(np.float32) * 255.0).reshape(LUT_LEVELS, LUT_LEVELS, LUT_LEVELS)
+            cand = cand[p_skin > self.background_weight * p_bg]
+        table = np.zeros(LUT_LEVELS**3, np.float32)
+        table[cand] = 255.0
         # wrap_channels=False: a 3-D numpy array is otherwise taken as a 2-D Mat with 64 channels
-        return cv2.Mat(np.ascontiguousarray(table), wrap_channels=False)
+        return cv2.Mat(table.reshape(LUT_LEVELS, LUT_LEVELS, LUT_LEVELS), wrap_channels=False)
 
     def mask(self, bgr_image: np.ndarray) -> np.ndarray:
         """Binary skin mask (uint8 0/255) of a BGR image."""
@@ -259,3 +268,160 @@ def find_blobs(mask: np.ndarray, min_area: int) -> tuple[np.ndarray, list[Blob]]
     ]
     blobs.sort(key=lambda b: -b.area)
     return labels, blobs
+
+
+def median_scene(frames: list[np.ndarray]) -> np.ndarray:
+    """The static scene behind a video: per-pixel temporal median of sample frames, each brought to the
+    first sample's lighting by its per-channel gain (median ratio), so the median is not dragged by a
+    brightness change.  Whatever moves (the hand) is at a pixel in a minority of the samples and drops out."""
+    if not frames:
+        raise ValueError("median_scene needs at least one frame")
+    ref = frames[0].astype(np.float32)
+    s = 8
+    ref_grid = ref[s // 2::s, s // 2::s].reshape(-1, 3)
+    ok = ref_grid.min(axis=1) > 20.0
+    stack = []
+    for fr in frames:
+        f = fr.astype(np.float32)
+        grid = f[s // 2::s, s // 2::s].reshape(-1, 3)
+        gain = np.median(grid[ok] / ref_grid[ok], axis=0) if ok.sum() >= 30 else np.ones(3)
+        stack.append(f / gain.astype(np.float32))
+    return np.median(np.stack(stack), axis=0).astype(np.float32)
+
+
+@dataclass
+class StaticSceneModel:
+    """Per-pixel model of the static scene, so still skin-coloured clutter is not taken for the hand.
+
+    The scene is kept as a running mean image ``scene`` (BGR, float32) divided
+    by the lighting gain of the frame it came from, so a brightness or tint
+    change is compensated by the gain (``frame ~ gain * scene``) rather than
+    read as foreground.  The gain is per channel and varies smoothly across the
+    image's width (a light from one side): the median frame/scene ratio in
+    ``gain_bands`` vertical bands, interpolated over the columns.  ``spread`` is
+    each pixel's running mean absolute deviation (summed over B, G, R): sensor
+    noise and compression artefacts are larger on textured, high-contrast
+    surfaces.  A pixel is foreground when the sum over B, G, R of
+    ``|frame - gain * scene|`` exceeds ``threshold + spread_factor * spread``.
+
+    The model starts from ``initial`` (e.g. :func:`median_scene` of the video,
+    which holds no hand) or, without it, from the first frame.  Every
+    ``update_every`` frames, outside the ``claimed`` pixels (the tracked arm):
+    background pixels follow the frame at ``rate``; foreground pixels that
+    have stopped changing are absorbed at ``absorb_rate``, so whatever is not
+    the tracked hand and stands still -- an object put down, a ghost where a
+    hand rested in the first frame, a hand no longer tracked -- becomes scene
+    within a few updates; the claimed pixels are left alone, so a pausing
+    hand stays foreground.
+
+    Attributes:
+        scene: (H, W, 3) float32 gain-normalised scene, None before the first frame.
+        spread: (H, W) float32 mean absolute deviation of the scene pixels.
+        gain: (W, 3) per-column, per-channel gain of the current frame relative to ``scene``.
+    """
+
+    threshold: float = 12.0
+    spread_factor: float = 2.5
+    rate: float = 0.3
+    absorb_rate: float = 0.6
+    update_every: int = 6
+    gain_stride: int = 8
+    gain_bands: int = 8
+    gain_every: int = 2
+    initial_spread: float = 8.0
+    initial: np.ndarray | None = field(default=None, repr=False)
+    scene: np.ndarray | None = field(default=None, repr=False)
+    spread: np.ndarray | None = field(default=None, repr=False)
+    gain: np.ndarray | None = field(default=None, repr=False)
+    _frames: int = field(default=0, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.threshold > 0:
+            raise ValueError(f"threshold must be positive, got {self.threshold}")
+        if not (0 < self.rate <= 1 and 0 <= self.absorb_rate <= 1):
+            raise ValueError(f"rates must be in (0, 1], got rate={self.rate}, absorb_rate={self.absorb_rate}")
+        if self.update_every < 1:
+            raise ValueError(f"update_every must be at least 1, got {self.update_every}")
+
+    @property
+    def update_due(self) -> bool:
+        """Whether :meth:`update` will change the model for the frame just observed."""
+        return self.scene is not None and self._frames % self.update_every == 0
+
+    def observe(self, frame: np.ndarray) -> None:
+        """Estimate this frame's lighting gain against the scene (band medians on a grid); start the model first."""
+        self._frames += 1
+        H, W = frame.shape[:2]
+        if self.scene is None:
+            if self.initial is not None:
+                if self.initial.shape != frame.shape:
+                    raise ValueError(f"initial scene is {self.initial.shape}, frames are {frame.shape}")
+                self.scene = self.initial.astype(np.float32).copy()
+            else:
+                self.scene = frame.astype(np.float32)
+            self.spread = np.full((H, W), self.initial_spread, np.float32)
+            self.gain = np.ones((W, 3), np.float32)
+        elif (self._frames - 1) % self.gain_every != 0:
+            return  # the light changes slowly: the gain is re-estimated every gain_every frames
+        s = self.gain_stride
+        f = frame[s // 2::s, s // 2::s].astype(np.float32)
+        b = self.scene[s // 2::s, s // 2::s]
+        ratio = f / np.maximum(b, 1.0)
+        ok = b.min(axis=2) > 20.0
+        cols = np.arange(s // 2, W, s)
+        edges = np.linspace(0, len(cols), self.gain_bands + 1).astype(int)
+        centres, values = [], []
+        for a, z in zip(edges[:-1], edges[1:]):
+            m = ok[:, a:z]
+            if m.sum() >= 20:
+                centres.append(float(cols[a:z].mean()))
+                r = ratio[:, a:z][m]
+                values.append(np.partition(r, len(r) // 2, axis=0)[len(r) // 2])
+        if not values:
+            return
+        values = np.array(values)
+        x = np.arange(W, dtype=np.float64)
+        self.gain = np.stack([np.interp(x, centres, values[:, c]) for c in range(3)], axis=1).astype(np.float32)
+
+    def _difference(self, frame: np.ndarray, x0: int, y0: int, gain: np.ndarray | None) -> np.ndarray:
+        h, w = frame.shape[:2]
+        ref = self.scene[y0:y0 + h, x0:x0 + w]
+        if gain is not None:
+            ref = ref * gain[x0:x0 + w][None, :, :]
+        diff = cv2.absdiff(frame.astype(np.float32), ref)
+        return cv2.transform(diff, np.ones((1, 3), np.float32))
+
+    def foreground(self, frame: np.ndarray, x0: int = 0, y0: int = 0, gain: np.ndarray | None = None) -> np.ndarray:
+        """uint8 0/255 foreground mask of ``frame`` (a crop whose top-left pixel is (x0, y0) in the full frame).
+
+        ``gain``: the (W, 3) lighting gain of that frame (default: the current frame's).
+        """
+        if self.scene is None:
+            return np.full(frame.shape[:2], 255, np.uint8)
+        g = self.gain if gain is None else gain
+        h, w = frame.shape[:2]
+        total = self._difference(frame, x0, y0, g)
+        limit = self.threshold + self.spread_factor * self.spread[y0:y0 + h, x0:x0 + w]
+        return (total > limit).astype(np.uint8) * 255
+
+    def update(self, frame: np.ndarray, claimed: np.ndarray | None = None, still: np.ndarray | None = None) -> None:
+        """Blend ``frame`` into the scene except on ``claimed`` (full-frame uint8 mask of the tracked arm, or None).
+
+        ``still``: full-frame uint8 mask of the pixels that have not changed for
+        a while; only those are absorbed when foreground (something moving is
+        never learnt as scene).  None: all foreground may be absorbed.
+        """
+        if not self.update_due:
+            return
+        norm = frame.astype(np.float32) / self.gain[None, :, :]
+        total = self._difference(norm, 0, 0, None)
+        fg = (total > self.threshold + self.spread_factor * self.spread).astype(np.uint8) * 255
+        free = np.full(fg.shape, 255, np.uint8) if claimed is None else cv2.bitwise_not(claimed)
+        background = cv2.bitwise_and(cv2.bitwise_not(fg), free)
+        cv2.accumulateWeighted(total, self.spread, self.rate, background)
+        cv2.accumulateWeighted(norm, self.scene, self.rate, background)
+        if self.absorb_rate > 0:
+            absorb = cv2.bitwise_and(fg, free)
+            if still is not None:
+                absorb = cv2.bitwise_and(absorb, still)
+            cv2.accumulateWeighted(norm, self.scene, self.absorb_rate, absorb)
