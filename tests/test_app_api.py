@@ -497,18 +497,24 @@ def test_demo_prepares_store_from_simulated_sets(tmp_path, tabletop_small, workc
     assert all(store.annotations(s).labels for s in made["sequences"])
     assert store.model_info("tabletop-demo")["vocabulary"]["task"]
     assert any("model workcell-demo: trained on" in line for line in lines)
+    # a second start reuses the folder, and refits a model whose file no longer loads (the recogniser's format moved on)
+    model_file = tmp_path / "demo" / "models" / "workcell-demo.json"
+    model_file.write_text(json.dumps({**json.loads(model_file.read_text()), "model": {}}))
+    lines.clear()
+    assert prepare_demo(tmp_path / "demo", video=False, log=lines.append) == made
+    assert lines[0].startswith("actrec demo: reusing") and any("model workcell-demo no longer loads" in line for line in lines), lines
+    assert not any("tabletop-demo no longer loads" in line for line in lines)
+    assert DataStore(tmp_path / "demo").model("workcell-demo").scenario == "workcell"
+    assert DataStore(tmp_path / "demo").model_info("workcell-demo")["trained_on"] == store.model_info("workcell-demo")["trained_on"]
 
 
-def test_cli_recognize_records_rrd(tabletop_small, tmp_path):
+def test_cli_recognize_records_rrd(tabletop_small, tabletop_model_file, tmp_path):
     """``actrec recognize --rrd`` goes through app.rerun_sink.record_run; the file passes ``rerun rrd verify``."""
     from app.cli import main
-    from core.formats import load_package, read_annotations, read_result
-    from core.recognizer import recognizer_class
+    from core.formats import read_result
 
-    dataset, packages = tabletop_small
-    samples = [(load_package(p), read_annotations(dataset / "annotations" / f"{p.name}.json")) for p in packages]
-    model_path = tmp_path / "m.json"
-    recognizer_class("tabletop").fit(samples, camera="cam2").save(model_path)
+    _, packages = tabletop_small
+    model_path = tabletop_model_file
     out, rrd = tmp_path / "r.json", tmp_path / "r.rrd"
     assert main(["recognize", str(packages[0]), "--model", str(model_path), "--camera", "cam1", "--out", str(out), "--rrd", str(rrd), "--param", "N=200"]) == 0
     assert read_result(out).camera == "cam1"
