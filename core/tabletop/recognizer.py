@@ -92,7 +92,7 @@ class TrainParams:
     tail_frames: int = 3
     n_iter: int = 25
     background: bool = True
-    background_states: int = 1
+    background_states: int = 3  # a left-right filler (enter, linger, leave); 1 state was too weak against one-primitive objects
     min_background_frames: int = 3
     exit_frames: int = 3
     calibrate_detection: bool = True
