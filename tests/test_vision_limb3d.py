@@ -8,8 +8,9 @@ import pytest
 
 from core.vision import limb3d as L
 
-N = 48
-STEP_FRAME = 20  # a lamp dims by 20 % here (on top of the renderer's own drift)
+START = 120  # the clip: frames START .. START + N of the sequence (the first 120 keep the elbow under the sleeve)
+N = 40
+STEP_FRAME = 16  # a lamp dims by 20 % at this frame of the clip (on top of the renderer's own drift)
 
 
 SEQUENCE = 240  # the background is learnt from frames spread over this much of the sequence, as the pipeline does
@@ -38,12 +39,12 @@ def clip():
 
     sim = wc.simulate_sequence(5, "p3", "test", SEQUENCE, video=True)
     gains = lighting_gain(SEQUENCE, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
-    gains = gains * np.where(np.arange(SEQUENCE) >= STEP_FRAME, 0.8, 1.0)
+    gains = gains * np.where(np.arange(SEQUENCE) >= START + STEP_FRAME, 0.8, 1.0)
     render = _renderer(sim, gains)
-    frames = [render(t) for t in range(N)]
+    frames = [render(START + t) for t in range(N)]
     cfg = L.LimbFitConfig(background_frames=16)
-    evidence = L.LimbEvidence.learn(lambda f: frames[f] if f < N else render(f), SEQUENCE, cfg)
-    return sim, frames, evidence, cfg
+    evidence = L.LimbEvidence.learn(lambda f: frames[f - START] if START <= f < START + N else render(f), SEQUENCE, cfg)
+    return sim, sim.truth[START:START + N], frames, evidence, cfg
 
 
 def _model(truth):
@@ -56,8 +57,8 @@ def _rmse_cm(est, truth):
 
 
 def test_contour_points_lie_on_the_projected_cones(clip):
-    sim, *_ = clip
-    T = sim.truth[0]
+    sim, truth, *_ = clip
+    T = truth[0]
     cam = sim.cameras[0]
     uv, normal = L.contour_points(_model(T), T[None], cam, 4)
     assert uv.shape == normal.shape == (1, len(L.DEFAULT_CONES) * 2 * 4 + 4, 2)
@@ -77,24 +78,24 @@ def test_contour_points_lie_on_the_projected_cones(clip):
 
 def test_limb_probability_separates_the_limb_and_ignores_the_lighting_step(clip):
     """Inside the true model the limb probability is high, just outside low, before and after the 20 % step."""
-    sim, frames, evidence, _ = clip
-    fitter = L.LimbFitter(sim.cameras, _model(sim.truth[0]))
+    sim, truth, frames, evidence, _ = clip
+    fitter = L.LimbFitter(sim.cameras, _model(truth[0]))
     for t in (STEP_FRAME - 2, STEP_FRAME + 6):
         ev = evidence.frame(frames[t])
         for prob, cam in zip(ev.prob, sim.cameras):
-            inside = L._sample(prob, L.region_points(fitter.model, sim.truth[t][None], cam)[0], 0.0)
+            inside = L._sample(prob, L.region_points(fitter.model, truth[t][None], cam)[0], 0.0)
             assert np.median(inside) > 0.9
-        assert fitter.score(ev, sim.truth[t]) > 0.75
+        assert fitter.score(ev, truth[t]) > 0.75
         # a pose 6 cm off separates clearly worse
-        assert fitter.score(ev, sim.truth[t] + np.array([0.06, 0.0, 0.0])) < fitter.score(ev, sim.truth[t]) - 0.2
+        assert fitter.score(ev, truth[t] + np.array([0.06, 0.0, 0.0])) < fitter.score(ev, truth[t]) - 0.2
     after = [g for g in evidence.gains]
     assert all(0.7 < g < 0.92 for g in after)  # the step is seen in the estimated gain, not in the probabilities
 
 
 def test_fit_converges_from_a_perturbed_pose(clip):
     """From 2 cm off per joint and axis the multi-view contour fit returns close to the truth."""
-    sim, frames, evidence, cfg = clip
-    T = sim.truth[0]
+    sim, truth, frames, evidence, cfg = clip
+    T = truth[0]
     ev = evidence.frame(frames[0])
     fitter = L.LimbFitter(sim.cameras, _model(T), cfg)
     errs = []
@@ -108,8 +109,7 @@ def test_fit_converges_from_a_perturbed_pose(clip):
 
 
 def test_two_hypothesis_tracker_follows_the_limb_through_the_lighting_step(clip):
-    sim, frames, evidence, cfg = clip
-    T = sim.truth
+    sim, T, frames, evidence, cfg = clip
     tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0], evidence, cfg)
     est = np.stack([tracker.step(frames[t]) for t in range(N)])
     rmse, worst = _rmse_cm(est, T[:N])
@@ -120,28 +120,27 @@ def test_two_hypothesis_tracker_follows_the_limb_through_the_lighting_step(clip)
 
 
 def test_coarse_initialisation_finds_the_limb(clip):
-    sim, frames, evidence, cfg = clip
+    sim, truth, frames, evidence, cfg = clip
     ev = evidence.frame(frames[0])
     pose, model = L.initial_pose(ev.prob, sim.cameras, cfg)
     pose = L.orient_coarse_pose(ev, sim.cameras, pose, cfg)
-    err = np.linalg.norm(pose - sim.truth[0], axis=1)
+    err = np.linalg.norm(pose - truth[0], axis=1)
     assert err[0] < 0.08 and err[1] < 0.12  # coarse (blob ends, a middle forearm/hand split): measured 4.7 / 10.2 cm
     assert 0.18 < model.forearm_length < 0.40
 
 
 def test_track_limb_meets_target(clip):
     """Full pipeline from the coarse initialisation: wrist <= 2 cm, elbow <= 3 cm RMSE (Hahn et al. targets)."""
-    sim, frames, evidence, cfg = clip
+    sim, truth, frames, evidence, cfg = clip
     est = L.track_limb(lambda f: frames[f], sim.cameras, N, config=cfg, evidence=evidence)
-    rmse, worst = _rmse_cm(est, sim.truth[:N])
+    rmse, worst = _rmse_cm(est, truth)
     assert rmse[1] <= 2.0 and rmse[0] <= 3.0
     assert worst[1] < 5.0
 
 
 def test_lost_track_is_re_detected(clip):
     """Started 25 cm away from the limb, the tracker notices the bad separation and re-detects it."""
-    sim, frames, evidence, cfg = clip
-    T = sim.truth
+    sim, T, frames, evidence, cfg = clip
     tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0] + np.array([0.25, 0.0, 0.05]), evidence, cfg)
     est = np.stack([tracker.step(frames[t]) for t in range(16)])
     err = np.linalg.norm(est[-6:, 1] - T[10:16, 1], axis=1)

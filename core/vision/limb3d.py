@@ -109,8 +109,17 @@ class LimbFitConfig:
     reseed_distance_m: float = 0.06
     lost_score: float = 0.35  # region separation below which the winner is taken as lost ...
     lost_frames: int = 3  # ... for this many frames in a row: re-detect
+    hand_search_deg: tuple[float, ...] = (30.0, 60.0, 90.0)  # hand-direction candidates tried every frame
+    hand_search_margin: float = 0.02  # region-separation gain a candidate needs to replace the fit
+    axial_search_m: tuple[float, ...] = (-0.04, 0.0, 0.04)  # chain shifts along the forearm tried with the prediction
     max_jump_m: float = 0.15  # a fit moving a joint farther than this in one frame has diverged
     init_frames: int = 4  # frames whose fits fix the model's lengths at initialisation
+    # the forearm length keeps being measured while tracking: a sleeve hides the elbow in some poses
+    # only, so a frame's measure is mostly a lower bound and the model takes an upper quantile
+    length_frames: int = 10**9
+    length_every: int = 3
+    length_quantile: float = 90.0
+    length_min_samples: int = 8
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -139,49 +148,93 @@ class LimbModel:
         return np.stack(starts, 1), np.stack(ends, 1), np.asarray(r0), np.asarray(r1)
 
 
+def _projector(cam: Camera) -> np.ndarray:
+    """The 3x4 projection matrix K [R | t] of a camera (cached on the camera object)."""
+    P = getattr(cam, "_limb_projection", None)
+    if P is None:
+        P = cam.K @ np.hstack([cam.R, np.asarray(cam.t, dtype=float).reshape(3, 1)])
+        object.__setattr__(cam, "_limb_projection", P)
+    return P
+
+
+def _project(P: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (..., 2) and homogeneous depth (...,) of world points (..., 3); NaN behind the camera."""
+    uvw = X @ P[:, :3].T + P[:, 3]
+    w = uvw[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = uvw[..., :2] / w[..., None]
+    return np.where((w > 1e-9)[..., None], uv, np.nan), w
+
+
 def contour_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int, radius_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Silhouette contour samples of the cone model in one view, for K poses at once.
+    """Silhouette contour samples of the cone model in one view: :func:`contour_points_views` for one camera."""
+    uv, normal = contour_points_views(model, poses, [cam], n, radius_scale)
+    return uv[0], normal[0]
+
+
+def contour_points_views(model: LimbModel, poses: np.ndarray, cams: Sequence[Camera], n: int,
+                         radius_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Silhouette contour samples of the cone model in V views, for K poses at once.
 
     Sides: for a point X on a cone's axis with radius r the silhouette
     generators touch the surface at ``X +- r w``, ``w`` perpendicular to the
     axis and the viewing ray (exact for a cylinder, close for the mildly
     tapered cones).  Ends: the elbow rim's point farthest from the limb in
-    the image (the rim circle's extreme along the projected axis, with two
+    the image (the rim circle's extreme against the projected axis, with two
     neighbours at +-50 deg on the rim) and the finger tip, normals along the
-    projected axis.  Returns pixels (K, P, 2) and outward unit normals
-    (K, P, 2), P = n_cones * 2 * n + 4.
+    projected axis.  Returns pixels (V, K, P, 2) and outward unit normals
+    (V, K, P, 2), P = n_cones * 2 * n + 4.
     """
+    Pm = np.stack([_projector(c) for c in cams])  # (V, 3, 4)
+    centres = np.stack([c.centre for c in cams])  # (V, 3)
+    V = len(cams)
     a, b, ra, rb = model.cone_axes(poses)  # (K, C, 3)
-    K = poses.shape[0]
+    K, C = a.shape[:2]
     t = (np.arange(n) + 0.5) / n  # avoid the joints, where cones overlap
     X = a[:, :, None, :] + t[None, None, :, None] * (b - a)[:, :, None, :]  # (K, C, n, 3)
     r = radius_scale * (ra[:, None] + t[None, :] * (rb - ra)[:, None])[None, :, :, None]  # (1, C, n, 1)
-    axis = _unit(b - a)[:, :, None, :]
-    view = X - cam.centre
-    w = _unit(np.cross(np.broadcast_to(axis, X.shape), view))
-    side = np.stack([X + r * w, X - r * w], axis=3)  # (K, C, n, 2, 3)
-    uv = cam.project(side).reshape(K, -1, 2)
-    normal = _unit(uv - cam.project(X)[:, :, :, None, :].repeat(2, axis=3).reshape(K, -1, 2))
-    # elbow rim: the rim direction that moves the image point farthest against the projected axis
-    E = poses[:, 0]
-    fdir = _unit(poses[:, 1] - E)
-    pE, pW = cam.project(E), cam.project(poses[:, 1])
-    u_img = _unit(pW - pE)  # (K, 2)
-    step = 1e-3
-    grad = np.stack([(cam.project(E + step * e) - pE) / step for e in np.eye(3)], axis=-1)  # (K, 2, 3)
-    away = -np.einsum("ki,kij->kj", u_img, grad)  # world direction moving the image point along -u
+    axis = np.broadcast_to(_unit(b - a)[:, :, None, :], X.shape)
+    view = X[None] - centres[:, None, None, None, :]  # (V, K, C, n, 3)
+    # w = axis x view, written out (np.cross is slow on small arrays)
+    ax, ay, az = axis[..., 0], axis[..., 1], axis[..., 2]
+    vx, vy, vz = view[..., 0], view[..., 1], view[..., 2]
+    w = _unit(np.stack([ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx], -1))
+    E, W, H = poses[:, 0], poses[:, 1], poses[:, 2]
+    tip = W + TIP_FRACTION * (H - W)
+    side = np.stack([X[None] + r * w, X[None] - r * w], axis=4).reshape(V, K, -1, 3)
+    S = side.shape[2]
+    ends = np.broadcast_to(np.stack([E, W, H, tip], 1)[None], (V, K, 4, 3))
+    allp = np.concatenate([side, np.broadcast_to(X.reshape(1, K, -1, 3), (V, K, S // 2, 3)), ends], axis=2)
+    uvw = allp @ Pm[:, None, :, :3].transpose(0, 1, 3, 2) + Pm[:, None, None, :, 3]
+    depth = uvw[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv_all = np.where((depth > 1e-9)[..., None], uvw[..., :2] / depth[..., None], np.nan)
+    uv = uv_all[:, :, :S]
+    centre_uv = np.repeat(uv_all[:, :, S:S + S // 2], 2, axis=2)
+    normal = _unit(uv - centre_uv)
+    o = S + S // 2
+    pE, pW, pH, ptip = (uv_all[:, :, o + i] for i in range(4))  # (V, K, 2)
+    # elbow rim: the rim direction moving the image point farthest against the projected axis
+    # (d uv / d X = (P_row_i - uv_i P_row_3) / w, analytically)
+    fdir = _unit(W - E)  # (K, 3)
+    u_img = _unit(pW - pE)
+    wE = depth[:, :, o]
+    grad = (Pm[:, None, :2, :3] - pE[..., None] * Pm[:, None, 2:3, :3]) / wE[..., None, None]  # (V, K, 2, 3)
+    away = -np.einsum("vki,vkij->vkj", u_img, grad)
     away = _unit(away - np.sum(away * fdir, -1, keepdims=True) * fdir)
-    side_dir = _unit(np.cross(fdir, away))
+    fx, fy, fz = fdir[..., 0], fdir[..., 1], fdir[..., 2]
+    wx, wy, wz = away[..., 0], away[..., 1], away[..., 2]
+    side_dir = np.stack([fy * wz - fz * wy, fz * wx - fx * wz, fx * wy - fy * wx], -1)
     r_elbow = radius_scale * model.cones[0][4]
-    cap = []
-    for ang in (-0.87, 0.0, 0.87):  # +-50 deg on the rim
-        cap.append(E + r_elbow * (math.cos(ang) * away + math.sin(ang) * side_dir))
-    cap_uv = cam.project(np.stack(cap, 1))  # (K, 3, 2)
-    cap_n = _unit(cap_uv - pE[:, None, :])
-    tip = cam.project(poses[:, 1] + TIP_FRACTION * (poses[:, 2] - poses[:, 1]))
-    tip_n = _unit(tip - cam.project(poses[:, 2]))
-    uv = np.concatenate([uv, cap_uv, tip[:, None]], axis=1)
-    normal = np.concatenate([normal, cap_n, tip_n[:, None]], axis=1)
+    ang = np.array([-0.87, 0.0, 0.87])  # +-50 deg on the rim
+    cap = E[None, :, None] + r_elbow * (np.cos(ang)[:, None] * away[:, :, None] + np.sin(ang)[:, None] * side_dir[:, :, None])
+    cuvw = cap @ Pm[:, None, :, :3].transpose(0, 1, 3, 2) + Pm[:, None, None, :, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cap_uv = np.where((cuvw[..., 2:3] > 1e-9), cuvw[..., :2] / cuvw[..., 2:3], np.nan)
+    cap_n = _unit(cap_uv - pE[:, :, None, :])
+    tip_n = _unit(ptip - pH)
+    uv = np.concatenate([uv, cap_uv, ptip[:, :, None]], axis=2)
+    normal = np.concatenate([normal, cap_n, tip_n[:, :, None]], axis=2)
     return uv, normal
 
 
@@ -196,7 +249,7 @@ def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
     axis = _unit(b - a)[:, :, None, :]
     w = _unit(np.cross(np.broadcast_to(axis, X.shape), X - cam.centre))
     pts = np.stack([X + f * r * w for f in fractions], axis=3)
-    return cam.project(pts).reshape(K, -1, 2)
+    return _project(_projector(cam), pts)[0].reshape(K, -1, 2)
 
 
 def _sample(img: np.ndarray, xy: np.ndarray, outside: float = np.nan) -> np.ndarray:
@@ -509,15 +562,15 @@ class LimbFitter:
         self.cfg = config or LimbFitConfig()
 
     def _all_contours(self, poses: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [contour_points(self.model, poses, cam, self.cfg.points_per_cone) for cam in self.cameras]
+        uv, normal = contour_points_views(self.model, poses, self.cameras, self.cfg.points_per_cone)
+        return list(zip(uv, normal))
 
     def scores(self, ev: FrameEvidence, poses: np.ndarray) -> np.ndarray:
         """Region separation of K poses (K,): mean probability inside minus in a band 3-6 px outside, averaged over views."""
         poses = np.asarray(poses, dtype=float).reshape(-1, 3, 3)
         total = np.zeros(len(poses))
-        for prob, cam in zip(ev.prob, self.cameras):
+        for prob, cam, (uv, nrm) in zip(ev.prob, self.cameras, self._all_contours(poses)):
             inside = _sample(prob, region_points(self.model, poses, cam), 0.0)
-            uv, nrm = contour_points(self.model, poses, cam, self.cfg.points_per_cone)
             band = _sample(prob, np.concatenate([uv + 3.0 * nrm, uv + 6.0 * nrm], axis=1), 0.0)
             total += np.nan_to_num(inside.mean(1) - band.mean(1), nan=-1.0)
         return total / len(self.cameras)
@@ -612,6 +665,13 @@ class _Hypothesis:
     behind: int = 0
 
 
+def _perpendicular_pair(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors perpendicular to the unit vector ``d`` and to each other."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = _unit(np.cross(d, helper))
+    return e1, np.cross(d, e1)
+
+
 def limb_roi(cameras: Sequence[Camera], poses: Sequence[np.ndarray], margin: int) -> list[tuple[int, int, int, int]]:
     """Per view the pixel box (x0, y0, x1, y1) around the projected finger tip, joints and elbow rim of ``poses``, plus ``margin``."""
     pts = []
@@ -651,6 +711,8 @@ class LimbTracker:
         self.low_frames = 0
         self.redetections = 0
         self.last_score = 0.0
+        self.frame_index = 0
+        self.forearm_samples: list[float] = []
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
         """A fitted pose is kept only if it moved at most ``max_jump_m`` and kept its segment lengths."""
@@ -670,6 +732,7 @@ class LimbTracker:
         maps = self.evidence.frame(frames, rois)
         for k, (hyp, pred) in enumerate(zip(self.hyps, preds)):
             new = self.fitter.fit(maps, pred, pred)
+            new = self._search_hand(maps, new, cfg.axial_search_m)
             if not self._plausible(new, hyp.pose):
                 new = hyp.pose.copy()  # a diverged fit: hold the last pose, the other hypothesis may carry on
             hyp.velocity = new - hyp.pose
@@ -698,7 +761,58 @@ class LimbTracker:
             if hyp.behind >= cfg.reseed_frames:
                 hyp.pose, hyp.velocity, hyp.behind = win.pose.copy(), win.velocity.copy(), 0
         self.last_score = win.score
+        if self.frame_index < cfg.length_frames and self.frame_index % cfg.length_every == 0 and win.score > cfg.lost_score:
+            self._measure_forearm(maps, win.pose)
+        self.frame_index += 1
         return win.pose.copy()
+
+    def _search_hand(self, ev: "FrameEvidence", pose: np.ndarray, shifts_m: Sequence[float] = (0.0,),
+                     refine: bool = True) -> np.ndarray:
+        """A vectorised search over the hand's direction at the wrist (the wrist flexes fast), by region separation.
+
+        Candidates: the hand direction turned by ``hand_search_deg`` towards
+        eight directions around it, each with the whole chain shifted along
+        the forearm by ``shifts_m`` (the contour's sides do not fix the
+        chain along its axis); the best-separating candidate replaces the
+        pose if it beats it by ``hand_search_margin`` (refined by a short
+        Gauss-Newton run when ``refine``).
+        """
+        cfg = self.config
+        W = pose[1]
+        d = _unit(pose[2] - W)
+        e1, e2 = _perpendicular_pair(d)
+        dirs = [d]
+        for alpha in np.radians(cfg.hand_search_deg):
+            for phi in np.arange(8) * (np.pi / 4):
+                dirs.append(math.cos(alpha) * d + math.sin(alpha) * (math.cos(phi) * e1 + math.sin(phi) * e2))
+        dirs = np.asarray(dirs)
+        u = _unit(pose[1] - pose[0])
+        cands = []
+        for shift in shifts_m:
+            c = np.repeat((pose + shift * u)[None], len(dirs), axis=0)
+            c[:, 2] = c[:, 1] + self.model.hand_length * dirs
+            cands.append(c)
+        cands = np.concatenate(cands)
+        sc = self.fitter.scores(ev, cands)
+        base = self.fitter.score(ev, pose)
+        best = int(np.argmax(sc))
+        if sc[best] < base + cfg.hand_search_margin:
+            return pose
+        if not refine:
+            return cands[best]
+        refined = self.fitter.fit(ev, cands[best], cands[best], search_px=(5.0, 4.0))
+        return refined if self.fitter.score(ev, refined) >= sc[best] else cands[best]
+
+    def _measure_forearm(self, ev: "FrameEvidence", pose: np.ndarray) -> None:
+        """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quantile."""
+        length = measure_forearm_length(ev, self.cameras, self.model, pose, self.config)
+        if length is None:
+            return
+        self.forearm_samples.append(length)
+        if len(self.forearm_samples) >= self.config.length_min_samples:
+            length = float(np.percentile(self.forearm_samples, self.config.length_quantile))
+            self.model = LimbModel(length, self.model.hand_length, self.model.cones)
+            self.fitter.model = self.model
 
     def _redetect(self, frames: Sequence[np.ndarray]) -> Optional[tuple[np.ndarray, float]]:
         """The limb found afresh from the whole images (as at initialisation) and fitted with the known lengths."""
@@ -812,26 +926,32 @@ def initial_pose(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: 
     return np.stack([elbow, wrist, wrist + ratio * forearm * u]), LimbModel(forearm, ratio * forearm)
 
 
-def _elbow_line_search(fitter: "LimbFitter", ev: "FrameEvidence", pose: np.ndarray,
-                       shifts_m: Sequence[float] = tuple(np.arange(-0.06, 0.0601, 0.01))) -> np.ndarray:
-    """The elbow moved along the forearm to where the region separation is best (wrist and hand kept).
+def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model: LimbModel, pose: np.ndarray,
+                           config: LimbFitConfig, search_px: float = 24.0) -> Optional[float]:
+    """The forearm length seen in one frame: from the wrist to where the skin ends at the elbow, median over the views.
 
-    The contour's elbow rim is one-sided evidence (a sleeve may cover the
-    elbow), so the forearm's length is set by the region term: a model
-    elbow over the sleeve lowers the limb probability inside the model.
+    Along the projected forearm axis, beyond the model's elbow rim, the
+    limb probability's edge is searched over ``search_px``; its offset,
+    converted to metres along the 3D axis in that view, corrects the model's
+    length.  A sleeve over the elbow makes the skin end early, so a frame's
+    measure is a lower bound more often than an upper one.
     """
-    u = _unit(pose[1] - pose[0])
-    cands = np.repeat(pose[None], len(shifts_m), axis=0)
-    cands[:, 0] = pose[0] + np.asarray(shifts_m)[:, None] * u
-    keep_model = fitter.model
-    best, best_s = pose, -np.inf
-    for cand in cands:
-        fitter.model = LimbModel(float(np.linalg.norm(cand[1] - cand[0])), keep_model.hand_length)
-        sc = fitter.score(ev, cand)
-        if sc > best_s:
-            best, best_s = cand, sc
-    fitter.model = keep_model
-    return best
+    uv, nrm = contour_points_views(model, pose[None], cameras, config.points_per_cone)
+    mid = uv.shape[2] - 3  # the central elbow-rim point
+    E, W = pose[0], pose[1]
+    u = _unit(W - E)
+    out = []
+    for v, cam in enumerate(cameras):
+        off, _ = edge_offsets(ev.prob[v], uv[v, 0, mid:mid + 1], nrm[v, 0, mid:mid + 1], search_px, config.window_px,
+                              config.min_contrast)
+        if not np.isfinite(off[0]):
+            continue
+        moved = contour_points(model, np.stack([E - 0.01 * u, W, pose[2]])[None], cam, config.points_per_cone)[0][0, mid]
+        px_per_m = float(np.dot(moved - uv[v, 0, mid], nrm[v, 0, mid])) / 0.01
+        if px_per_m < 20.0:  # the forearm points at the camera: its length is not seen in this view
+            continue
+        out.append(float(np.linalg.norm(W - E)) + float(off[0]) / px_per_m)
+    return float(np.median(out)) if out else None
 
 
 def orient_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], start: np.ndarray, config: LimbFitConfig) -> np.ndarray:
@@ -891,7 +1011,10 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
         pose = cand
         for maps in map_seq:
             pose = fitter.fit(maps, pose, pose)
-            pose = _elbow_line_search(fitter, maps, pose)
+            length = measure_forearm_length(maps, cameras, fitter.model, pose, config)
+            if length is not None:
+                pose = pose.copy()
+                pose[0] = pose[1] - length * _unit(pose[1] - pose[0])
             fitter.model = LimbModel(float(np.linalg.norm(pose[1] - pose[0])), float(np.linalg.norm(pose[2] - pose[1])))
             pose = fitter.fit(maps, pose, pose, search_px=(4.0, 3.0))
             poses.append(pose)
@@ -945,4 +1068,17 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
         out[f] = tracker.step(first if f == 0 else frame_source(f))
         if progress is not None:
             progress(1)
+    return with_forearm_length(out, tracker.model.forearm_length)
+
+
+def with_forearm_length(poses: np.ndarray, length: float) -> np.ndarray:
+    """Poses (T, 3, 3) with the elbow re-placed on each frame's forearm axis at ``length`` from the wrist.
+
+    The forearm length is known best at the end of the sequence (it is
+    measured while tracking); the wrist and the forearm's direction do not
+    depend on it, so earlier frames get the final length afterwards.
+    """
+    out = np.array(poses, dtype=float, copy=True)
+    u = _unit(out[:, 1] - out[:, 0])
+    out[:, 0] = out[:, 1] - length * u
     return out
