@@ -97,6 +97,8 @@ class LimbFitConfig:
     huber_px: float = 1.5
     hidden_elbow_weight: float = 0.1  # weight of elbow-rim points whose skin edge lies inside the model (a sleeve over the elbow)
     min_contrast: float = 0.25  # limb-probability difference below which a contour point has no edge
+    energy_clip: float = 4.0  # per-pixel log-odds bound in the region energy (one odd pixel cannot dominate)
+    energy_finalists: int = 4  # candidates of the hand search whose region energy is computed
     # evidence
     noise_sigma: float = 4.0  # grey values per channel: sensor noise and compression
     background_rel_sigma: float = 0.05  # relative spread of a background pixel after gain compensation
@@ -236,6 +238,27 @@ def contour_points_views(model: LimbModel, poses: np.ndarray, cams: Sequence[Cam
     uv = np.concatenate([uv, cap_uv, ptip[:, :, None]], axis=2)
     normal = np.concatenate([normal, cap_n, tip_n[:, :, None]], axis=2)
     return uv, normal
+
+
+def silhouette_quads(model: LimbModel, poses: np.ndarray, cams: Sequence[Camera]) -> np.ndarray:
+    """Per view, pose and cone the image quadrilateral of the cone's silhouette sides (V, K, C, 4, 2)."""
+    Pm = np.stack([_projector(c) for c in cams])
+    centres = np.stack([c.centre for c in cams])
+    a, b, ra, rb = model.cone_axes(poses)  # (K, C, 3)
+    axis = _unit(b - a)
+    quads = []
+    for end, r in ((a, ra), (b, np.maximum(rb, 1e-4))):
+        view = end[None] - centres[:, None, None, :]  # (V, K, C, 3)
+        ax = np.broadcast_to(axis[None], view.shape)
+        w = _unit(np.stack([ax[..., 1] * view[..., 2] - ax[..., 2] * view[..., 1],
+                            ax[..., 2] * view[..., 0] - ax[..., 0] * view[..., 2],
+                            ax[..., 0] * view[..., 1] - ax[..., 1] * view[..., 0]], -1))
+        quads.append(end[None] + r[None, None, :, None] * w)
+        quads.append(end[None] - r[None, None, :, None] * w)
+    pts = np.stack([quads[0], quads[2], quads[3], quads[1]], axis=3)  # (V, K, C, 4, 3): a+, b+, b-, a-
+    uvw = pts @ Pm[:, None, None, :, :3].transpose(0, 1, 2, 4, 3) + Pm[:, None, None, None, :, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(uvw[..., 2:3] > 1e-9, uvw[..., :2] / uvw[..., 2:3], np.nan)
 
 
 def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
@@ -441,8 +464,18 @@ class LimbEvidence:
         return np.clip(l_limb - l_bg, -15.0, 15.0)
 
     def frame(self, frames: Sequence[np.ndarray], rois: Optional[Sequence[Optional[tuple[int, int, int, int]]]] = None) -> "FrameEvidence":
-        """The frame's limb probability images and float32 colour images."""
-        return FrameEvidence(self.probability_maps(frames, rois), [np.asarray(f, dtype=np.float32) for f in frames])
+        """The frame's limb probability and float32 colour per view, cut to ``rois`` (x0, y0, x1, y1) when given."""
+        probs, colours, origins, logodds = [], [], [], []
+        for v, img in enumerate(frames):
+            self.gains[v] = frame_gain(img, self.backgrounds[v], self.grid)
+            roi = rois[v] if rois is not None else (0, 0, img.shape[1], img.shape[0])
+            x0, y0, x1, y1 = roi
+            L = self.log_odds(img, v, roi)
+            probs.append(1.0 / (1.0 + np.exp(-L)))
+            colours.append(img[y0:y1, x0:x1].astype(np.float32))
+            origins.append(np.array([x0, y0], dtype=float))
+            logodds.append(np.clip(L, -self.cfg.energy_clip, self.cfg.energy_clip))
+        return FrameEvidence(probs, colours, origins, logodds)
 
     def probability_maps(self, frames: Sequence[np.ndarray], rois: Optional[Sequence[Optional[tuple[int, int, int, int]]]] = None) -> list[np.ndarray]:
         """Limb probability (float32, full image size, 0 outside the ROI) per view; updates the gains."""
@@ -547,10 +580,17 @@ def colour_edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, sea
 
 @dataclass
 class FrameEvidence:
-    """One frame's images for the fit: limb probability and float32 colour per view."""
+    """One frame's images for the fit: limb probability and float32 colour per view, each an image
+    window whose top-left pixel is ``origins[view]`` in the full image."""
 
     prob: list[np.ndarray]
     colour: list[np.ndarray]
+    origins: list[np.ndarray] = field(default_factory=list)
+    logodds: list[np.ndarray] = field(default_factory=list)  # clipped log-odds, for the region energy
+
+    def local(self, view: int, uv: np.ndarray) -> np.ndarray:
+        """Full-image pixel positions (..., 2) in view ``view``'s window."""
+        return uv - self.origins[view] if self.origins else uv
 
 
 class LimbFitter:
@@ -569,19 +609,47 @@ class LimbFitter:
         """Region separation of K poses (K,): mean probability inside minus in a band 3-6 px outside, averaged over views."""
         poses = np.asarray(poses, dtype=float).reshape(-1, 3, 3)
         total = np.zeros(len(poses))
-        for prob, cam, (uv, nrm) in zip(ev.prob, self.cameras, self._all_contours(poses)):
-            inside = _sample(prob, region_points(self.model, poses, cam), 0.0)
-            band = _sample(prob, np.concatenate([uv + 3.0 * nrm, uv + 6.0 * nrm], axis=1), 0.0)
+        for v, (prob, cam, (uv, nrm)) in enumerate(zip(ev.prob, self.cameras, self._all_contours(poses))):
+            inside = _sample(prob, ev.local(v, region_points(self.model, poses, cam)), 0.0)
+            band = _sample(prob, ev.local(v, np.concatenate([uv + 3.0 * nrm, uv + 6.0 * nrm], axis=1)), 0.0)
             total += np.nan_to_num(inside.mean(1) - band.mean(1), nan=-1.0)
         return total / len(self.cameras)
 
     def score(self, ev: FrameEvidence, pose: np.ndarray) -> float:
         return float(self.scores(ev, pose[None])[0])
 
+    def energies(self, ev: FrameEvidence, poses: np.ndarray) -> np.ndarray:
+        """Region energy of K poses (K,): the sum of the limb log-odds over the model's silhouette, all views.
+
+        The two-class region term of Chan-Vese / Shape Flow: maximal when
+        the silhouette covers every limb-like pixel and no background-like
+        one.  Unlike :meth:`scores` it counts limb pixels the model leaves
+        uncovered (a hand turned the wrong way, foreshortened or folded onto
+        the forearm covers less), and the union of the cones is rasterised,
+        so overlaps count once.
+        """
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3, 3)
+        quads = silhouette_quads(self.model, poses, self.cameras)  # (V, K, C, 4, 2)
+        out = np.zeros(len(poses))
+        for v, L in enumerate(ev.logodds):
+            mask = np.zeros(L.shape, np.uint8)
+            local = np.round(ev.local(v, quads[v]) * 4.0)
+            for k in range(len(poses)):
+                mask[:] = 0
+                q = local[k]
+                if not np.all(np.isfinite(q)):
+                    out[k] -= 1e9
+                    continue
+                for poly in q.astype(np.int32):
+                    cv2.fillConvexPoly(mask, poly, 1, lineType=cv2.LINE_8, shift=2)
+                out[k] += float(cv2.sumElems(cv2.multiply(L, mask, dtype=cv2.CV_32F))[0]) if mask.any() else 0.0
+        return out
+
     def _observations(self, ev: FrameEvidence, view: int, uv: np.ndarray, nrm: np.ndarray, search: float,
                       fine: bool) -> tuple[np.ndarray, np.ndarray]:
         """Edge offsets and weights of one view's contour points."""
         cfg = self.cfg
+        uv = ev.local(view, uv)
         off, contrast = edge_offsets(ev.prob[view], uv, nrm, search, cfg.window_px, cfg.min_contrast)
         weight = np.minimum(contrast / 0.6, 1.0)
         if fine:
@@ -737,10 +805,12 @@ class LimbTracker:
                 new = hyp.pose.copy()  # a diverged fit: hold the last pose, the other hypothesis may carry on
             hyp.velocity = new - hyp.pose
             hyp.pose = new
-        scores = self.fitter.scores(maps, np.stack([h.pose for h in self.hyps]))
+        poses = np.stack([h.pose for h in self.hyps])
+        scores = self.fitter.scores(maps, poses)
         for hyp, s in zip(self.hyps, scores):
             hyp.score = float(s)
-        self.winner = int(np.argmax(scores))
+        # winner takes all by the region energy; the normalised separation tells whether the winner is lost
+        self.winner = int(np.argmax(self.fitter.energies(maps, poses)))
         win = self.hyps[self.winner]
         self.low_frames = self.low_frames + 1 if win.score < cfg.lost_score else 0
         if self.low_frames >= cfg.lost_frames:
@@ -795,13 +865,20 @@ class LimbTracker:
         cands = np.concatenate(cands)
         sc = self.fitter.scores(ev, cands)
         base = self.fitter.score(ev, pose)
-        best = int(np.argmax(sc))
-        if sc[best] < base + cfg.hand_search_margin:
+        order = np.argsort(-sc)[:cfg.energy_finalists]
+        order = order[sc[order] >= base + cfg.hand_search_margin]
+        if not len(order):
             return pose
+        # the finalists and the fit compete by the region energy, which also counts uncovered limb pixels
+        energy = self.fitter.energies(ev, np.concatenate([pose[None], cands[order]]))
+        best = int(np.argmax(energy))
+        if best == 0:
+            return pose
+        chosen = cands[order[best - 1]]
         if not refine:
-            return cands[best]
-        refined = self.fitter.fit(ev, cands[best], cands[best], search_px=(5.0, 4.0))
-        return refined if self.fitter.score(ev, refined) >= sc[best] else cands[best]
+            return chosen
+        refined = self.fitter.fit(ev, chosen, chosen, search_px=(5.0, 4.0))
+        return refined if self.fitter.energies(ev, refined[None])[0] >= energy[best] else chosen
 
     def _measure_forearm(self, ev: "FrameEvidence", pose: np.ndarray) -> None:
         """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quantile."""
@@ -942,7 +1019,7 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
     u = _unit(W - E)
     out = []
     for v, cam in enumerate(cameras):
-        off, _ = edge_offsets(ev.prob[v], uv[v, 0, mid:mid + 1], nrm[v, 0, mid:mid + 1], search_px, config.window_px,
+        off, _ = edge_offsets(ev.prob[v], ev.local(v, uv[v, 0, mid:mid + 1]), nrm[v, 0, mid:mid + 1], search_px, config.window_px,
                               config.min_contrast)
         if not np.isfinite(off[0]):
             continue
