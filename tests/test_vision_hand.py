@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand, track_hand
-from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs, to_chroma
+from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
 W, H = 320, 240
 SKIN_BGR = (120, 150, 205)  # a light skin tone
@@ -171,3 +171,47 @@ def test_tracker_rejects_wrong_frame_size():
     tr = HandTracker(W, H)
     with pytest.raises(ValueError, match="320x240"):
         tr.step(np.zeros((100, 100, 3), np.uint8))
+
+
+def test_static_scene_ignores_lighting_across_the_width_but_not_a_hand():
+    """A brightness change that varies from left to right is no foreground; a skin patch on the table is."""
+    bg = textured_background(7)
+    model = StaticSceneModel(initial=bg.astype(np.float32))
+    ramp = np.linspace(0.85, 1.15, W, dtype=np.float32)[None, :, None]
+    lit = np.clip(bg.astype(np.float32) * ramp, 0, 255).astype(np.uint8)
+    model.observe(lit)
+    assert (model.foreground(lit) > 0).mean() < 0.01
+    with_hand = lit.copy()
+    cv2.circle(with_hand, (160, 120), 12, SKIN_BGR, -1)
+    fg = model.foreground(with_hand)
+    disk = np.zeros((H, W), np.uint8)
+    cv2.circle(disk, (160, 120), 10, 255, -1)
+    assert (fg[disk > 0] > 0).mean() > 0.95
+    with pytest.raises(ValueError, match="rate"):
+        StaticSceneModel(rate=0.0)
+
+
+def test_median_scene_drops_the_moving_hand():
+    bg = textured_background(8)
+    path = hand_path(25)
+    frames = [draw_scene(bg, path[i], distractor_xy=None, noise_seed=i) for i in range(25)]
+    scene = median_scene(frames)
+    assert float(np.abs(scene - bg.astype(np.float32)).mean()) < 3.0
+
+
+def test_a_hand_resting_before_it_moves_is_reported_from_the_first_frame():
+    """Still for 12 frames (no motion to acquire it by), then moving: the offline pass reports every frame."""
+    n = 60
+    bg = textured_background(9)
+
+    def reach(a, b):  # minimum jerk from rest: a hand starts moving smoothly
+        tau = np.clip((np.arange(n) - a) / float(b - a), 0, 1)
+        return (10 * tau**3 - 15 * tau**4 + 6 * tau**5)[:, None]
+
+    path = np.array([100.0, 150.0]) + reach(12, 40) * np.array([120.0, -50.0]) + reach(40, 60) * np.array([-40.0, 60.0])
+    frames = [draw_scene(bg, path[i], noise_seed=i) for i in range(n)]
+    obs = run_tracker(frames)
+    assert all(o.xy is not None for o in obs)
+    errs = np.array([np.linalg.norm(np.subtract(o.xy, path[i])) for i, o in enumerate(obs)])
+    assert np.median(errs) < 3.0 and errs.max() < 8.0
+    assert errs[:12].max() < 6.0

@@ -1,6 +1,7 @@
 """Accuracy of the vision front end against the simulators' noise-free truth.
 
     python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4]
+    python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth]
 
 ``hand``: renders the tabletop sequence (frames pass through JPEG at the
@@ -71,6 +72,67 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
     return out
 
 
+def _transitions(present: np.ndarray) -> list[tuple[int, bool]]:
+    """(frame, appeared?) of each change of a presence sequence."""
+    d = np.diff(present.astype(int))
+    return [(int(f) + 1, bool(d[f] > 0)) for f in np.nonzero(d)[0]]
+
+
+def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9,
+                    sift_every: int = 15) -> dict[str, dict[str, float]]:
+    """Objects from templates (SIFT on the static scene + presence tracking) against the simulator's objects.csv.
+
+    Per camera: the share of object-frames (rows of the sim's objects.csv)
+    with a detection of the same type within 5 px, the detections that match
+    no row (false), and the appear/disappear events of the truth matched by a
+    detected event of the same type and direction within 2 frames.
+    """
+    from ..sim import tabletop as tt
+    from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, template_image
+    from .hand_tracker import HandTracker, scene_sample_frames
+    from .objects import ObjectPresenceTracker, SiftObjectRecognizer
+    from .skin import median_scene
+
+    sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
+    rec = SiftObjectRecognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
+    out = {}
+    for cam in sim.cameras:
+        n = min(frames, sim.frame_count)
+        clip = [_jpeg(fr, VIDEO_QUALITY) for f, fr in zip(range(n), render_frames(sim, cam))]
+        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i] for i in scene_sample_frames(n)]))
+        presence = ObjectPresenceTracker(cam, rec, sift_every=sift_every)
+        for fr in clip:
+            tracker.step(fr)
+            presence.step(fr, tracker.hand_mask())
+        rows = presence.rows()
+        truth = sim.objects.for_camera(cam)
+        keep = truth.frame < n
+        t_frame, t_type, t_xy = truth.frame[keep], truth.type[keep], truth.xywh[keep, :2]
+        d_frame = np.array([r.frame for r in rows], int)
+        d_type = np.array([r.type for r in rows], object)
+        d_xy = np.array([[r.x, r.y] for r in rows], float).reshape(-1, 2)
+        found = 0
+        used = np.zeros(len(rows), bool)
+        for f, typ, xy in zip(t_frame, t_type, t_xy):
+            cand = np.nonzero((d_frame == f) & (d_type == typ))[0]
+            if len(cand) and np.min(np.linalg.norm(d_xy[cand] - xy, axis=1)) <= 5.0:
+                found += 1
+                used[cand[np.argmin(np.linalg.norm(d_xy[cand] - xy, axis=1))]] = True
+        events = on_time = 0
+        for typ in sim.object_types:
+            p_true = np.zeros(n, bool)
+            p_true[t_frame[t_type == typ]] = True
+            p_det = np.zeros(n, bool)
+            p_det[d_frame[d_type == typ]] = True
+            det_events = _transitions(p_det)
+            for f, up in _transitions(p_true):
+                events += 1
+                on_time += any(df_ == up and abs(g - f) <= 2 for g, df_ in det_events)
+        out[cam] = {"object_frames": int(keep.sum()), "found": found, "found_share": found / max(int(keep.sum()), 1),
+                    "false_rows": int((~used).sum()), "events": events, "events_on_time": on_time}
+    return out
+
+
 def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool = False) -> dict[str, float]:
     """Track a rendered workcell sequence's limb (frames JPEG-encoded in memory, decoded on demand as a video
     is read) and compare with the simulator's noise-free joints; the background is learnt from the whole clip."""
@@ -122,6 +184,13 @@ def main(argv=None) -> int:
     h.add_argument("repetition", type=int)
     h.add_argument("--seed", type=int, default=4)
     h.add_argument("--frames", type=int, default=10**9)
+    o = sub.add_parser("objects")
+    o.add_argument("person")
+    o.add_argument("task")
+    o.add_argument("repetition", type=int)
+    o.add_argument("--seed", type=int, default=4)
+    o.add_argument("--frames", type=int, default=10**9)
+    o.add_argument("--sift-every", type=int, default=15)
     l = sub.add_parser("limb")
     l.add_argument("person")
     l.add_argument("--seed", type=int, default=5)
@@ -135,6 +204,14 @@ def main(argv=None) -> int:
                   f"kept {100 * r['kept']:.1f} %  >20 px {r['far_frames']}")
         print(f"mean over cameras: median {np.mean([r['median_px'] for r in res.values()]):.2f} px, "
               f"kept {100 * np.mean([r['kept'] for r in res.values()]):.1f} %")
+    elif a.what == "objects":
+        res = object_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, a.sift_every)
+        for cam, r in res.items():
+            print(f"{cam}: object-frames {r['object_frames']}  found within 5 px {r['found']} ({100 * r['found_share']:.1f} %)  "
+                  f"false rows {r['false_rows']}  events on time {r['events_on_time']}/{r['events']}")
+        tot = sum(r["object_frames"] for r in res.values())
+        print(f"all cameras: found {100 * sum(r['found'] for r in res.values()) / max(tot, 1):.1f} % of {tot} object-frames, "
+              f"events on time {sum(r['events_on_time'] for r in res.values())}/{sum(r['events'] for r in res.values())}")
     else:
         r = limb_accuracy(a.person, a.seed, a.frames, a.from_truth)
         print("  ".join(f"{k} {v:.2f}" for k, v in r.items()))

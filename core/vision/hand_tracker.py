@@ -89,8 +89,8 @@ class HandTrackerConfig:
     scene_rate: float = 0.3  # static-scene learning rate per update
     scene_absorb_rate: float = 0.6  # rate at which still foreground not claimed by the track becomes scene
     scene_update_every: int = 6  # frames between static-scene updates
-    still_frames: int = 6  # pixels unchanged this long may become scene (a ghost, a hand no longer tracked)
-    still_grey: int = 10  # grey-level change that counts as a change for still_frames
+    still_updates: int = 2  # pixels unchanged through this many scene updates may become scene (a ghost, a hand no longer tracked)
+    still_grey: int = 10  # grey-level change between scene updates that counts as a change
     claim_radii: float = 2.0  # the hand's own pixels, always claimed: within this many half-widths of the hand point
     adapt_every: int = 3  # frames between colour-model adaptations
     bootstrap_frames: int = 6  # after an acquisition, adapt every frame at bootstrap_rate ...
@@ -176,8 +176,10 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
     sel = [s >= s.max() - extent, s <= s.min() + extent]
     ends = np.stack([pts[m].mean(axis=0) for m in sel])
     H, W = image_shape
-    border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
-    touches = (bool(border[sel[0]].any()), bool(border[sel[1]].any()))
+    touches = (False, False)
+    if bx + ox <= 0 or by + oy <= 0 or bx + ox + w >= W or by + oy + h >= H:  # only then look at the pixels
+        border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
+        touches = (bool(np.count_nonzero(border & sel[0])), bool(np.count_nonzero(border & sel[1])))
     return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()))
 
 
@@ -356,9 +358,9 @@ class HandTracker:
                 labels, blobs = self._segment(frame_bgr, region)
                 obs = self._track(labels, blobs, region, final=True)
         self._region, self._labels = region, labels
-        self._update_still_age(frame_bgr)
         self._maybe_adapt(frame_bgr, labels, region, obs)
         if self.scene.update_due:
+            self._update_still_age(frame_bgr)
             self.scene.update(frame_bgr, self._claimed_mask(obs), self._still_mask())
         if self._pending is not None and self.frame >= self._pending["due"]:
             self._run_backfill()
@@ -628,7 +630,10 @@ class HandTracker:
         return 1 - i
 
     def _update_still_age(self, frame_bgr: np.ndarray) -> None:
-        """Frames each pixel's grey value has not changed by more than ``still_grey`` (saturating at 255)."""
+        """Scene updates through which each pixel's grey value has not changed by more than ``still_grey`` (saturating).
+
+        Measured between consecutive scene updates (``scene_update_every`` frames apart), which is when it is used.
+        """
         grey = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2GRAY)
         if self._grey is not None:
             changed = cv2.compare(cv2.absdiff(grey, self._grey), self.cfg.still_grey, cv2.CMP_GT)
@@ -637,12 +642,12 @@ class HandTracker:
         self._grey = grey
 
     def _still_mask(self) -> np.ndarray:
-        return cv2.compare(self._still_age, self.cfg.still_frames, cv2.CMP_GE)
+        return cv2.compare(self._still_age, self.cfg.still_updates, cv2.CMP_GE)
 
     def _claimed_mask(self, obs: HandObservation) -> Optional[np.ndarray]:
         """The pixels the scene model must not learn: the tracked hand itself, and arm pixels still changing.
 
-        Arm-blob pixels that have stood still for ``still_frames`` away from the
+        Arm-blob pixels that have stood still for ``still_updates`` scene updates away from the
         hand are not claimed: a resting forearm, or skin-coloured scene merged
         with the blob (a board where an object stood in the frames the scene
         was learnt from), then becomes scene.

@@ -41,11 +41,18 @@ from ..formats import ObjectRow
 
 @dataclass
 class ObjectTemplate:
-    """A template image of an object type with its SIFT features."""
+    """A template image of an object type with its SIFT features at several expected image sizes.
+
+    ``image``/``mask``: the template cropped to the object (BGR, uint8 mask of
+    the object's pixels).  ``keypoints`` are in the crop's pixel coordinates,
+    pooled over the rescaled copies (each copy's keypoints mapped back), so one
+    similarity transform maps the crop into the frame whatever copy matched.
+    """
 
     type: str
-    image: np.ndarray  # grey uint8
-    keypoints: np.ndarray  # (n, 2) float32 template pixel coordinates
+    image: np.ndarray
+    mask: np.ndarray
+    keypoints: np.ndarray  # (n, 2) float32 crop pixel coordinates
     descriptors: np.ndarray  # (n, 128) float32
 
     @property
@@ -63,7 +70,8 @@ class ObjectDetection2D:
     w: float
     h: float
     inliers: int
-    transform: np.ndarray  # 2x3
+    transform: np.ndarray  # 2x3, crop pixels -> frame pixels
+    score: float = 0.0  # NCC of the warped template with the frame
 
     @property
     def centre(self) -> np.ndarray:
@@ -76,6 +84,14 @@ def _grey(img: np.ndarray) -> np.ndarray:
     if img.shape[2] == 4:
         return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
     return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+
+
+def _bgr(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    return img
 
 
 def load_templates(folder: Path, upscale_to: int = 0) -> dict[str, np.ndarray]:
@@ -97,81 +113,156 @@ def load_templates(folder: Path, upscale_to: int = 0) -> dict[str, np.ndarray]:
     return out
 
 
+def object_region(template: np.ndarray, tolerance: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
+    """Crop a template to its object: (BGR crop, uint8 mask of the object's pixels).
+
+    A template whose border is one uniform colour (a photo on a plain ground,
+    or the neutral grey a transparent PNG is put on) has its object where the
+    pixels differ from that colour; otherwise the whole image is the object.
+    """
+    img = _bgr(template)
+    border = np.concatenate([img[0], img[-1], img[:, 0], img[:, -1]]).astype(np.float32)
+    ground = np.median(border, axis=0)
+    if float(np.abs(border - ground).max(axis=1).mean()) > tolerance:
+        return img, np.full(img.shape[:2], 255, np.uint8)
+    obj = np.abs(img.astype(np.float32) - ground).max(axis=2) > tolerance
+    if not obj.any():
+        return img, np.zeros(img.shape[:2], np.uint8)
+    ys, xs = np.nonzero(obj)
+    sl = (slice(ys.min(), ys.max() + 1), slice(xs.min(), xs.max() + 1))
+    return img[sl].copy(), obj[sl].astype(np.uint8) * 255
+
+
 class SiftObjectRecognizer:
-    """SIFT matching of object templates in a frame (Li et al. II-A; Lowe 2004).
+    """SIFT recognition of object templates on the static scene (Li et al. II-A; Lowe 2004).
+
+    Objects in a 320x240 view are 14-40 px tall, so both sides are brought to a
+    common scale first: the frame is upsampled ``upsample`` times and each
+    template is described at the sizes ``object_heights`` (px in the frame)
+    it may have there.  Per type, SIFT matches pass Lowe's ratio test; a
+    RANSAC similarity (rotation, uniform scale, translation) maps the template
+    crop into the frame; an instance needs ``min_inliers`` distinct frame
+    keypoints, a scale within the described sizes, and is verified by the
+    normalised cross-correlation of the warped template with the frame (colour,
+    over the template's object mask) of at least ``verify_ncc``.  The search
+    repeats on the remaining matches for up to ``max_instances`` instances.
 
     Parameters:
         templates: {type: BGR or grey image}.
         ratio: Lowe's ratio test threshold.
-        min_inliers: RANSAC inliers needed to accept an instance.
         ransac_px: RANSAC reprojection threshold in frame pixels.
-        max_instances: instances of one type searched per frame.
-        scale_range: accepted template->frame scales.
+        contrast_threshold: SIFT's contrast threshold (lower: more keypoints on small, blurred objects).
     """
 
-    def __init__(self, templates: dict[str, np.ndarray], ratio: float = 0.8, min_inliers: int = 5,
-                 ransac_px: float = 3.0, max_instances: int = 3, scale_range: tuple[float, float] = (0.05, 20.0),
-                 contrast_threshold: float = 0.02):
+    def __init__(self, templates: dict[str, np.ndarray], ratio: float = 0.85, min_inliers: int = 3,
+                 ransac_px: float = 1.5, max_instances: int = 2, upsample: float = 2.0,
+                 object_heights: tuple[float, ...] = (14.0, 20.0, 28.0, 40.0, 56.0), verify_ncc: float = 0.45,
+                 contrast_threshold: float = 0.01):
         if not templates:
             raise ValueError("SIFT object recognition needs at least one template")
+        if upsample < 1.0:
+            raise ValueError(f"upsample must be at least 1, got {upsample}")
+        if not object_heights or min(object_heights) <= 0:
+            raise ValueError(f"object_heights must be positive sizes in pixels, got {object_heights}")
         self.sift = cv2.SIFT_create(contrastThreshold=contrast_threshold)
         self.matcher = cv2.BFMatcher(cv2.NORM_L2)
         self.ratio, self.min_inliers, self.ransac_px = ratio, min_inliers, ransac_px
-        self.max_instances, self.scale_range = max_instances, scale_range
+        self.max_instances, self.upsample, self.verify_ncc = max_instances, float(upsample), verify_ncc
+        self.object_heights = tuple(float(h) for h in object_heights)
         self.templates: list[ObjectTemplate] = []
         for typ, img in templates.items():
-            g = _grey(img)
-            kps, desc = self.sift.detectAndCompute(g, None)
-            if desc is None or len(kps) < self.min_inliers:
-                raise ValueError(f"template {typ!r} has too little texture for SIFT ({0 if desc is None else len(kps)} keypoints)")
-            self.templates.append(ObjectTemplate(typ, g, np.array([k.pt for k in kps], np.float32), desc.astype(np.float32)))
+            crop, mask = object_region(img)
+            pts, descs = [], []
+            if mask.any():
+                for h in self.object_heights:
+                    s = h * self.upsample / crop.shape[0]
+                    size = (max(1, int(round(crop.shape[1] * s))), max(1, int(round(crop.shape[0] * s))))
+                    g = cv2.resize(_grey(crop), size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
+                    m = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+                    kps, desc = self.sift.detectAndCompute(g, m)
+                    if desc is not None and len(kps):
+                        pts.append(np.array([k.pt for k in kps], np.float32).reshape(-1, 2) / np.float32(s))
+                        descs.append(desc.astype(np.float32))
+            n = sum(len(p) for p in pts)
+            if n < self.min_inliers:
+                raise ValueError(f"template {typ!r} has too little texture for SIFT ({n} keypoints at the object sizes searched)")
+            self.templates.append(ObjectTemplate(typ, crop, mask, np.concatenate(pts), np.concatenate(descs)))
 
-    def detect(self, frame: np.ndarray) -> list[ObjectDetection2D]:
-        """All template instances in one frame (BGR or grey)."""
-        g = _grey(frame)
-        kps, desc = self.sift.detectAndCompute(g, None)
+    def detect(self, frame: np.ndarray, ignore: Optional[np.ndarray] = None) -> list[ObjectDetection2D]:
+        """All template instances in one BGR (or grey) frame; ``ignore``: uint8 mask of pixels to leave out (the hand)."""
+        up = self.upsample
+        big = cv2.resize(frame, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1.0 else frame
+        mask = None
+        if ignore is not None:
+            mask = cv2.resize(cv2.bitwise_not(ignore), (big.shape[1], big.shape[0]), interpolation=cv2.INTER_NEAREST)
+        kps, desc = self.sift.detectAndCompute(_grey(big), mask)
         if desc is None or len(kps) < 2:
             return []
-        frame_pts = np.array([k.pt for k in kps], np.float32)
+        frame_pts = np.array([k.pt for k in kps], np.float32) / np.float32(up)
+        colour = _bgr(frame)
         out: list[ObjectDetection2D] = []
         for tpl in self.templates:
-            out.extend(self._instances(tpl, frame_pts, desc))
+            out.extend(self._instances(tpl, frame_pts, desc, colour))
         return out
 
-    def _instances(self, tpl: ObjectTemplate, frame_pts: np.ndarray, frame_desc: np.ndarray) -> list[ObjectDetection2D]:
+    def _verify(self, tpl: ObjectTemplate, M: np.ndarray, frame: np.ndarray) -> float:
+        """NCC of the template warped by ``M`` with the frame, over the warped object mask (colour)."""
+        H, W = frame.shape[:2]
+        mapped = np.array([[0, 0], [tpl.size[0], 0], [tpl.size[0], tpl.size[1]], [0, tpl.size[1]]], np.float32) @ M[:, :2].T + M[:, 2]
+        x0, y0 = np.maximum(np.floor(mapped.min(axis=0)).astype(int) - 1, 0)
+        x1, y1 = np.minimum(np.ceil(mapped.max(axis=0)).astype(int) + 2, [W, H])
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            return -1.0
+        Ms = M.copy()
+        Ms[:, 2] -= (x0, y0)
+        warped = cv2.warpAffine(tpl.image, Ms, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_AREA)
+        wm = cv2.warpAffine(tpl.mask, Ms, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_NEAREST) > 128
+        if wm.sum() < 12:
+            return -1.0
+        a = warped[wm].astype(np.float64).ravel()
+        b = frame[y0:y1, x0:x1][wm].astype(np.float64).ravel()
+        a -= a.mean()
+        b -= b.mean()
+        den = math.sqrt(float(a @ a) * float(b @ b))
+        return float(a @ b) / den if den > 1e-9 else -1.0
+
+    def _instances(self, tpl: ObjectTemplate, frame_pts: np.ndarray, frame_desc: np.ndarray,
+                   frame: np.ndarray) -> list[ObjectDetection2D]:
         pairs = self.matcher.knnMatch(tpl.descriptors, frame_desc, k=2)
         good = [(m[0].queryIdx, m[0].trainIdx) for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
         if len(good) < self.min_inliers:
             return []
         src = tpl.keypoints[[q for q, _ in good]]
         dst = frame_pts[[t for _, t in good]]
+        tw, th = tpl.size
+        s_lo, s_hi = 0.7 * min(self.object_heights) / th, 1.4 * max(self.object_heights) / th
+        corners = np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float32)
         found: list[ObjectDetection2D] = []
         remaining = np.ones(len(good), bool)
-        tw, th = tpl.size
-        corners = np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float32)
-        for _ in range(self.max_instances):
+        for _ in range(self.max_instances + 2):
             idx = np.nonzero(remaining)[0]
-            if len(idx) < self.min_inliers:
+            if len(idx) < self.min_inliers or len(found) >= self.max_instances:
                 break
             M, inl = cv2.estimateAffinePartial2D(src[idx], dst[idx], method=cv2.RANSAC, ransacReprojThreshold=self.ransac_px,
-                                                 maxIters=500, confidence=0.995)
+                                                 maxIters=1000, confidence=0.995)
             if M is None or inl is None:
                 break
             inl = inl.ravel().astype(bool)
+            remaining[idx[inl]] = False
             n_in = int(inl.sum())
             if n_in < self.min_inliers:
                 break
-            remaining[idx[inl]] = False
             scale = math.hypot(M[0, 0], M[1, 0])
-            if not self.scale_range[0] <= scale <= self.scale_range[1]:
-                continue
             # a frame keypoint may be matched by several template points: count distinct ones
-            if len(np.unique(dst[idx[inl]], axis=0)) < self.min_inliers:
+            if not s_lo <= scale <= s_hi or len(np.unique(dst[idx[inl]], axis=0)) < self.min_inliers:
+                continue
+            score = self._verify(tpl, M, frame)
+            if score < self.verify_ncc:
                 continue
             mapped = corners @ M[:, :2].T + M[:, 2]
             lo, hi = mapped.min(axis=0), mapped.max(axis=0)
             c = np.array([tw / 2.0, th / 2.0]) @ M[:, :2].T + M[:, 2]
-            found.append(ObjectDetection2D(tpl.type, float(c[0]), float(c[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]), n_in, M))
+            found.append(ObjectDetection2D(tpl.type, float(c[0]), float(c[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]), n_in, M, score))
         return found
 
 
@@ -228,17 +319,20 @@ class ObjectPresenceTracker:
 
     def __init__(self, camera: str, recognizer: SiftObjectRecognizer, *, confirm_frames: int = 2, still_px: float = 2.0,
                  match_ncc: float = 0.6, max_cover: float = 0.6, backdate_frames: int = 12, sift_every: int = 1):
+        if sift_every < 1:
+            raise ValueError(f"sift_every must be at least 1, got {sift_every}")
         self.camera = camera
         self.recognizer = recognizer
         self.confirm_frames = confirm_frames
         self.still_px = still_px
         self.match_ncc = match_ncc
         self.max_cover = max_cover
-        self.backdate_frames = backdate_frames
-        self.sift_every = max(1, int(sift_every))
+        self.sift_every = int(sift_every)
+        # an arrival is dated back through the frames since the last SIFT run as well
+        self.backdate_frames = backdate_frames + self.sift_every
         self.instances: list[_Instance] = []
         self.pending: list[_Pending] = []
-        self.history: deque = deque(maxlen=backdate_frames)  # (frame, grey, cover mask)
+        self.history: deque = deque(maxlen=self.backdate_frames)  # (frame, grey, cover mask)
         self.present: dict[int, dict[str, np.ndarray]] = {}  # frame -> {id: xywh}
         self.frame = -1
         self._counts: dict[str, int] = {}
@@ -299,7 +393,7 @@ class ObjectPresenceTracker:
 
     def _discover(self, frame_bgr: np.ndarray, grey: np.ndarray, cover: Optional[np.ndarray]) -> None:
         f = self.frame
-        dets = self.recognizer.detect(frame_bgr)
+        dets = self.recognizer.detect(frame_bgr, cover)
         pending: list[_Pending] = []
         for det in dets:
             inst = self._explained(det)

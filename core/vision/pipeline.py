@@ -34,6 +34,8 @@ from .objects import ObjectPresenceTracker, SiftObjectRecognizer, load_templates
 from .skin import median_scene
 
 TEMPLATES_DIR = "templates"
+#: frames between SIFT runs on the static scene (objects stand still while not held; ~1 s at 15 fps)
+OBJECT_SIFT_EVERY = 15
 
 
 def open_camera_videos(pkg: SequencePackage) -> dict[str, VideoSource]:
@@ -105,7 +107,8 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         # the static scene behind the hand, learnt from frames spread over the whole video
         scene = median_scene([_read_frame(src, cam.id, f) for f in scene_sample_frames(T)]) if T > 0 else None
         tracker = HandTracker(cam.width, cam.height, config, scene=scene)
-        presence = ObjectPresenceTracker(cam.id, recognizer) if recognizer is not None else None
+        # SIFT on the static scene every OBJECT_SIFT_EVERY frames; presence in between by patch comparison
+        presence = ObjectPresenceTracker(cam.id, recognizer, sift_every=OBJECT_SIFT_EVERY) if recognizer is not None else None
         xy = np.full((T, 2), np.nan)
         for f in range(T):
             frame = _read_frame(src, cam.id, f)

@@ -327,7 +327,7 @@ class StaticSceneModel:
     update_every: int = 6
     gain_stride: int = 8
     gain_bands: int = 8
-    gain_every: int = 2
+    gain_every: int = 3
     initial_spread: float = 8.0
     initial: np.ndarray | None = field(default=None, repr=False)
     scene: np.ndarray | None = field(default=None, repr=False)
