@@ -258,51 +258,72 @@ class PathKnownClassifier:
     """Is the motion a known one, judged by the distance to the path the task expects? (Hahn et al. Sec. 3.1-3.2)
 
     The measured distance ``r`` is that of the wrist (optionally extrapolated
-    along the window's motion) to the nearest *expected path*: the segment
-    from the site of a state the level-2 HMM holds likely to the site of
-    the working action that follows it in the learned cycle (docs/workcell.md).
-    A transfer runs along that segment and a working action stays at its
-    end, so known motion keeps close to it wherever it is between the sites;
-    a disturbance that leaves the site in another direction leaves it at
-    once.  As in :class:`MahalanobisKnownClassifier`, ``m = (r - mean_) /
-    std_`` over the training windows of known motion, reduced by the learned
-    ``margin_`` (its ``quantile`` over those windows), gives
-    ``d_known = exp(-max(0, m - margin_)^2 / 2)``.
+    along the window's motion) to an *expected path*: the segment from the
+    site of a state the level-2 HMM holds likely to the site of the working
+    action that follows it in the learned cycle (docs/workcell.md).  A
+    transfer runs along that segment, arcing away from it most in the
+    middle, and a working action stays at its end, so known motion keeps
+    close to it; a disturbance that leaves the site in another direction
+    leaves it at once.  Like the paper's Mahalanobis classifier the test
+    compares ``r`` with training statistics, here conditioned on where along
+    the segment the wrist is (``s`` in [0, 1]): mean and standard deviation
+    ``mu(s) = mean_[0] + mean_[1] sin(pi s)``, ``sigma(s) = std_[0] +
+    std_[1] sin(pi s)`` (least squares over the training windows of known
+    motion; the arc of a minimum-jerk transfer grows like sin(pi s)).
+    ``m = (r - mu(s)) / sigma(s)`` reduced by the learned ``margin_`` (its
+    ``quantile`` over those windows) gives ``d_known = exp(-max(0, m -
+    margin_)^2 / 2)``; of several expected paths the best one counts.
     """
 
-    def __init__(self, quantile: float = 0.99, min_std: float = 0.005):
+    def __init__(self, quantile: float = 1.0, min_std: float = 0.005):
         if not 0 <= quantile <= 1:
             raise ValueError(f"known-path quantile must be in [0, 1], got {quantile}")
         self.quantile = float(quantile)
         self.min_std = float(min_std)
-        self.mean_ = 0.0
-        self.std_ = 1.0
+        self.mean_ = np.zeros(2)
+        self.std_ = np.array([1.0, 0.0])
         self.margin_ = 0.0
 
-    def fit(self, path_dist: np.ndarray) -> "PathKnownClassifier":
-        """``path_dist`` (n,): distances of the training windows of known motion to their expected path."""
+    @staticmethod
+    def _basis(along: np.ndarray) -> np.ndarray:
+        return np.stack([np.ones_like(along), np.sin(np.pi * np.clip(along, 0.0, 1.0))], axis=-1)
+
+    def fit(self, path_dist: np.ndarray, along: np.ndarray) -> "PathKnownClassifier":
+        """``path_dist`` (n,) distances of the training windows of known motion to their expected path, ``along`` (n,) their position s on it."""
         r = np.asarray(path_dist, dtype=float).reshape(-1)
-        if r.size < 2 or not np.all(np.isfinite(r)):
-            raise ValueError(f"path classifier needs >= 2 finite training distances, got {r.size}")
-        self.mean_ = float(r.mean())
-        self.std_ = float(max(r.std(), self.min_std))
-        self.margin_ = max(0.0, float(np.quantile((r - self.mean_) / self.std_, self.quantile)))
+        s = np.asarray(along, dtype=float).reshape(-1)
+        if r.size < 4 or r.shape != s.shape or not np.all(np.isfinite(r)) or not np.all(np.isfinite(s)):
+            raise ValueError(f"path classifier needs >= 4 finite training distances with their positions, got {r.size} and {s.size}")
+        B = self._basis(s)
+        self.mean_ = np.linalg.lstsq(B, r, rcond=None)[0]
+        # sqrt(pi/2) * mean absolute deviation estimates sigma of a normal deviation, robust to a few outliers
+        dev = np.sqrt(np.pi / 2.0) * np.abs(r - B @ self.mean_)
+        self.std_ = np.linalg.lstsq(B, dev, rcond=None)[0]
+        self.margin_ = max(0.0, float(np.quantile(self.mahalanobis(r, s), self.quantile)))
         return self
 
-    def d_known(self, path_dist: np.ndarray) -> np.ndarray:
-        """(n,) values in [0, 1]: the first component of d~_known (Eq. 2) from the path distance."""
-        m = np.maximum(0.0, (np.asarray(path_dist, dtype=float) - self.mean_) / self.std_ - self.margin_)
+    def mahalanobis(self, path_dist: np.ndarray, along: np.ndarray) -> np.ndarray:
+        """One-sided normalised distance ``(r - mu(s)) / sigma(s)``, elementwise."""
+        B = self._basis(np.asarray(along, dtype=float))
+        sigma = np.maximum(B @ self.std_, self.min_std)
+        return (np.asarray(path_dist, dtype=float) - B @ self.mean_) / sigma
+
+    def d_known(self, path_dist: np.ndarray, along: np.ndarray) -> np.ndarray:
+        """(n,) values in [0, 1]: the first component of d~_known (Eq. 2) from the path distance and position."""
+        m = np.maximum(0.0, self.mahalanobis(path_dist, along) - self.margin_)
         return np.exp(-0.5 * m * m)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"quantile": self.quantile, "min_std": self.min_std, "mean": self.mean_, "std": self.std_, "margin": self.margin_}
+        return {"quantile": self.quantile, "min_std": self.min_std, "mean": self.mean_.tolist(), "std": self.std_.tolist(), "margin": self.margin_}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "PathKnownClassifier":
         c = cls(float(d["quantile"]), float(d["min_std"]))
-        c.mean_, c.std_, c.margin_ = float(d["mean"]), float(d["std"]), float(d["margin"])
-        if not c.std_ > 0:
-            raise ValueError(f"path classifier: std must be positive, got {c.std_}")
+        c.mean_ = np.asarray(d["mean"], dtype=float)
+        c.std_ = np.asarray(d["std"], dtype=float)
+        c.margin_ = float(d["margin"])
+        if c.mean_.shape != (2,) or c.std_.shape != (2,):
+            raise ValueError("path classifier: mean and std need two coefficients each (constant, sin(pi s))")
         return c
 
 

@@ -84,12 +84,14 @@ def site_distances_batch(windows: np.ndarray, sites: np.ndarray) -> np.ndarray:
     return d.min(axis=1)
 
 
-def segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Distance of each point (n, 3) to each line segment ``starts[m] -> ends[m]`` (m, 3): (n, m) metres.
+def segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point (n, 3) to each line segment ``starts[m] -> ends[m]`` (m, 3), and where along it.
 
-    The measured distance of the path-based "known" test (docs/workcell.md):
-    a transfer runs from one site to the next, so known motion stays near the
-    segment between them; a zero-length segment is its start point.
+    Returns (distance (n, m) metres, position s (n, m) in [0, 1] of the
+    nearest point of the segment).  The measured quantities of the
+    path-based "known" test (docs/workcell.md): a transfer runs from one
+    site to the next, so known motion stays near the segment between them.
+    A zero-length segment is its start point.
     """
     points = np.atleast_2d(np.asarray(points, dtype=float))
     starts = np.atleast_2d(np.asarray(starts, dtype=float))
@@ -98,16 +100,18 @@ def segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) 
     rel = points[:, None, :] - starts[None, :, :]
     s = np.clip(np.einsum("nmk,mk->nm", rel, chord) / np.where(length2 > 1e-12, length2, 1.0), 0.0, 1.0)
     off = rel - s[:, :, None] * chord[None, :, :]
-    return np.sqrt(np.einsum("nmk,nmk->nm", off, off))
+    return np.sqrt(np.einsum("nmk,nmk->nm", off, off)), s
 
 
-def approach_features(windows: np.ndarray, sites: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def approach_features(windows: np.ndarray, sites: np.ndarray, horizontal: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """How each window moves towards each site: (progress (n, S) metres, heading cosine (n, S)).
 
     ``progress`` is the decrease of the wrist's distance to the site over the
     window (first to last point), ``heading`` the cosine between the window's
-    displacement and the direction from its first point to the site; used
-    to return from safety mode when the wrist heads back to a site.
+    displacement and the direction from its first point to the site, in 3D
+    or (``horizontal``) of their projections on the floor plane (world z is
+    up, formats.md), where a transfer's lift does not turn it; used to return
+    from safety mode when the wrist heads back to a site.
     """
     windows = np.asarray(windows, dtype=float)
     first, last = windows[:, 0, :], windows[:, -1, :]
@@ -115,6 +119,8 @@ def approach_features(windows: np.ndarray, sites: np.ndarray) -> tuple[np.ndarra
     r0 = np.linalg.norm(to_site, axis=2)
     r1 = np.linalg.norm(sites[None, :, :] - last[:, None, :], axis=2)
     disp = last - first
-    norm = np.linalg.norm(disp, axis=1)
-    heading = np.einsum("nsk,nk->ns", to_site, disp) / np.maximum(r0 * norm[:, None], 1e-12)
+    if horizontal:
+        to_site = to_site * np.array([1.0, 1.0, 0.0])
+        disp = disp * np.array([1.0, 1.0, 0.0])
+    heading = np.einsum("nsk,nk->ns", to_site, disp) / np.maximum(np.linalg.norm(to_site, axis=2) * np.linalg.norm(disp, axis=1)[:, None], 1e-12)
     return r0 - r1, heading

@@ -66,7 +66,14 @@ class WorkcellParams:
     ``approach_quantile``: the approach return fires when a window moves
     towards a site at least as much and as straight as this share of the
     training transfers' windows did; ``approach_frames`` such windows in a
-    row return (0: off);
+    row return (0: off) once the wrist has closed in on the site by
+    ``approach_closing`` times that progress since the approach began (a
+    worker holding still far away drifts a few centimetres, a return does
+    not stop); ``approach_horizontal``: its heading is measured on the floor
+    plane; ``approach_latch``: once it fired, the wrist counts as
+    approaching while its distance to that site keeps falling;
+    ``path_quantile``: share of the training's known windows the path test
+    must accept (sets its margin; 1: the largest deviation seen);
     ``weight_floor``: added to every observation probability so no state
     dies out entirely; ``min_discriminant``: particles of a state whose class
     discriminant is below it skip the LDT matching (their weight could not
@@ -88,6 +95,10 @@ class WorkcellParams:
     expected_share: float = 0.2
     approach_quantile: float = 0.1
     approach_frames: int = 1
+    approach_horizontal: int = 1
+    approach_latch: int = 1
+    approach_closing: float = 2.0
+    path_quantile: float = 1.0
     weight_floor: float = 1e-4
     min_discriminant: float = 0.01
     horn_squarings: int = 5
@@ -121,6 +132,8 @@ class WorkcellParams:
             raise ValueError(f"known_distance must be 'path', 'current', 'window_min' or 'displacement', got {self.known_distance!r}")
         if not 0 < self.expected_share <= 1:
             raise ValueError(f"expected_share must be in (0, 1], got {self.expected_share}")
+        if not 0 <= self.path_quantile <= 1:
+            raise ValueError(f"path_quantile must be in [0, 1], got {self.path_quantile}")
         if not 0 <= self.approach_quantile <= 1:
             raise ValueError(f"approach_quantile must be in [0, 1], got {self.approach_quantile}")
         if self.approach_frames < 0:
@@ -384,7 +397,7 @@ class WorkcellRecognizer(Recognizer):
         W = cfg.W
         cycle_sites = self._cycle_sites()
         n_steps = len(cycle_sites)
-        path_d, progress, heading = [], [], []
+        path_d, path_s, progress, heading = [], [], [], []
         for pkg, track, assigned in seg_lists:
             sites = _site_array(pkg, self.sites_)
             T = track.shape[0]
@@ -402,18 +415,19 @@ class WorkcellRecognizer(Recognizer):
             pts = self._path_points(wins[ok], cfg)
             rel = pts - origin
             chord = target - origin
-            s_ = np.clip(np.einsum("nk,nk->n", rel, chord) / np.maximum(np.einsum("nk,nk->n", chord, chord), 1e-12), 0.0, 1.0)
-            path_d.append(np.linalg.norm(rel - s_[:, None] * chord, axis=1))
+            along = np.clip(np.einsum("nk,nk->n", rel, chord) / np.maximum(np.einsum("nk,nk->n", chord, chord), 1e-12), 0.0, 1.0)
+            path_d.append(np.linalg.norm(rel - along[:, None] * chord, axis=1))
+            path_s.append(along)
             # transfer windows: at least half the window inside the transfer that ends at the target
             share = np.lib.stride_tricks.sliding_window_view(in_transfer, W).sum(axis=1)[ok]
             tw = in_transfer[W - 1 :][ok] & (share >= W // 2)
             if np.any(tw):
-                prog, head = approach_features(wins[ok][tw], sites)
+                prog, head = approach_features(wins[ok][tw], sites, bool(cfg.approach_horizontal))
                 j = cycle_sites[(k[tw] + 1) % n_steps]
                 rows = np.arange(len(j))
                 progress.append(prog[rows, j])
                 heading.append(head[rows, j])
-        self.path_clf_ = PathKnownClassifier(cfg.known_quantile).fit(np.concatenate(path_d))
+        self.path_clf_ = PathKnownClassifier(cfg.path_quantile).fit(np.concatenate(path_d), np.concatenate(path_s))
         if progress:
             self.approach_progress_ = float(np.quantile(np.concatenate(progress), cfg.approach_quantile))
             self.approach_heading_ = float(np.quantile(np.concatenate(heading), cfg.approach_quantile))
@@ -520,8 +534,8 @@ class WorkcellRecognizer(Recognizer):
         d_work = self.work_clf_.predict_normalised(sd)
         if self.params.known_distance == "path":
             origins, targets = self._expected_segments(sites, expected)
-            r = segment_distances(self._path_points(windows, self.params), origins, targets).min(axis=1)
-            d_known = self.path_clf_.d_known(r)
+            r, along = segment_distances(self._path_points(windows, self.params), origins, targets)
+            d_known = self.path_clf_.d_known(r, along).max(axis=1)
         else:
             d_known = self.known_clf_.d_known(d_work, self._measured_distances(windows, sites, sd, self.params))
         return fuse_discriminants(d_trans, d_known, d_work)
@@ -566,13 +580,7 @@ class WorkcellRecognizer(Recognizer):
         if mode == "path":
             a, b = segments if segments is not None else self._expected_segments(sites)
             point = window[-1] + self.params.path_lookahead * (window[-1] - window[0])
-            chord = b - a
-            rel = point - a
-            u = np.clip(np.einsum("mk,mk->m", rel, chord) / np.maximum(np.einsum("mk,mk->m", chord, chord), 1e-12), 0.0, 1.0)
-            off = rel - u[:, None] * chord
-            r = float(np.sqrt(np.einsum("mk,mk->m", off, off).min()))
-            path = self.path_clf_
-            m = max(0.0, (r - path.mean_) / path.std_ - path.margin_)
+            m = max(0.0, self._path_mahalanobis_one(point.tolist(), a.tolist(), b.tolist()) - self.path_clf_.margin_)
         elif mode == "displacement":
             dx = window[-1] - sites[k] - known.mean_[k]
             m = max(0.0, float(np.sqrt(dx @ known.icov_[k] @ dx)) - known.margin_)
@@ -585,6 +593,24 @@ class WorkcellRecognizer(Recognizer):
         out[1] = d_known * d_trans
         out[2:] = (d_known * (1.0 - d_trans)) * d_work
         return normalise_discriminant(out)
+
+    def _path_mahalanobis_one(self, point: list, starts: list, ends: list) -> float:
+        """:meth:`PathKnownClassifier.mahalanobis` of one point against a few segments, smallest value (plain floats: m <= 8)."""
+        path = self.path_clf_
+        m0, m1 = float(path.mean_[0]), float(path.mean_[1])
+        s0, s1 = float(path.std_[0]), float(path.std_[1])
+        px, py, pz = point
+        best = math.inf
+        for (ax, ay, az), (bx, by, bz) in zip(starts, ends):
+            cx, cy, cz = bx - ax, by - ay, bz - az
+            rx, ry, rz = px - ax, py - ay, pz - az
+            c2 = cx * cx + cy * cy + cz * cz
+            u = min(1.0, max(0.0, (rx * cx + ry * cy + rz * cz) / c2)) if c2 > 1e-12 else 0.0
+            ox, oy, oz = rx - u * cx, ry - u * cy, rz - u * cz
+            arc = math.sin(math.pi * u)
+            m = (math.sqrt(ox * ox + oy * oy + oz * oz) - m0 - m1 * arc) / max(s0 + s1 * arc, path.min_std)
+            best = min(best, m)
+        return best
 
     # ------------------------------------------------------------------ recognition
     def _class_of_state(self) -> np.ndarray:
@@ -620,6 +646,7 @@ class WorkcellRecognizer(Recognizer):
         path_origin, path_target = sites[path_origin], sites[path_target]
         expected = np.ones(len(self.states_), dtype=bool)  # before any evidence every state is expected
         approach_on = cfg.approach_frames > 0 and math.isfinite(self.approach_progress_)
+        latch = (-1, 0.0)  # (site an approach is under way to or -1, its distance when the approach began)
         buf: deque = deque(maxlen=W)
         best_match = [0.0]  # level-2 matching quality of the frame, set by the observation model
         T = package.meta.frame_count
@@ -631,13 +658,13 @@ class WorkcellRecognizer(Recognizer):
             window = np.array(buf) if len(buf) == W and all(b is not None for b in buf) else None
             d_out: Optional[np.ndarray] = None
             quality: Optional[float] = None
-            approach = False
+            approach = returning = False
             if window is not None:
                 segs = (path_origin[expected], path_target[expected]) if cfg.known_distance == "path" else None
                 d_out = self.discriminants_one(window, sites, segs)
                 d_state = d_out[class_of_state]
                 if approach_on:
-                    approach = self._approaches_a_site(window, sites)
+                    approach, returning, latch = self._approach(window, sites, latch, cfg)
 
                 def observation(state: np.ndarray, phase: np.ndarray) -> np.ndarray:
                     obs, best_match[0] = observation_probability(bank, window, state, phase, d_state, cfg)
@@ -646,11 +673,12 @@ class WorkcellRecognizer(Recognizer):
                 pf.step(observation)
                 quality = best_match[0]
             else:
+                latch = (-1, 0.0)
                 pf.step(None, predict_only=True)
             state_lik = pf.state_likelihood()
             expected = state_lik >= cfg.expected_share * state_lik.max()
             action_lik = np.bincount(action_of_state, weights=state_lik, minlength=len(action_names))
-            mode, events = safety.step(t, None if d_out is None else float(d_out[0]), quality, lost, approach)
+            mode, events = safety.step(t, None if d_out is None else float(d_out[0]), quality, lost, approach, returning)
             action_dict = {a: float(action_lik[i]) for i, a in enumerate(action_names)}
             elapsed = self._elapsed(pf, action_of_state, durations_frames, len(action_names), action_names) if cfg.backdate else {}
             events = events + segments.step(t, action_dict if window is not None else {}, mode == SAFETY, elapsed, safety.start_frame)
@@ -672,23 +700,47 @@ class WorkcellRecognizer(Recognizer):
                 mode=mode,
             )
 
-    def _approaches_a_site(self, window: np.ndarray, sites: np.ndarray) -> bool:
+    def _approach(self, window: np.ndarray, sites: np.ndarray, latch: tuple[int, float], cfg: "WorkcellParams") -> tuple[bool, bool, tuple[int, float]]:
         """Does the window close in on some site as a transfer does? (the fast return from safety mode)
 
-        True when, over the window, the wrist's distance to a site fell by at
-        least ``approach_progress_`` while its displacement kept within
+        *Approaching*: over the window the wrist's distance to a site fell by
+        at least ``approach_progress_`` while its displacement kept within
         ``acos(approach_heading_)`` of the direction to that site (both learned
-        from the training transfers, :meth:`_fit_path_and_approach`).
+        from the training transfers, :meth:`_fit_path_and_approach`); with
+        ``approach_latch`` the approach then lasts while the distance to that
+        site keeps falling (the end of a transfer slows down before it
+        arrives).  *Returning*: approaching, and closer to the site than when
+        the approach began by ``approach_closing x approach_progress_``.
+        Returns (approaching, returning, latch = (site or -1, distance to it
+        at the first point of the window that began the approach)).
         """
-        first, last = window[0], window[-1]
-        to_site = sites - first
-        r0 = np.sqrt(np.einsum("sk,sk->s", to_site, to_site))
-        rest = sites - last
-        r1 = np.sqrt(np.einsum("sk,sk->s", rest, rest))
-        disp = last - first
-        norm = math.sqrt(float(disp @ disp))
-        heading = (to_site @ disp) / np.maximum(r0 * norm, 1e-12)
-        return bool(np.any((r0 - r1 >= self.approach_progress_) & (heading >= self.approach_heading_)))
+        # approach_features of one window for the per-frame path (same numbers), in plain floats
+        fx, fy, fz = window[0].tolist()
+        lx, ly, lz = window[-1].tolist()
+        dx, dy, dz = lx - fx, ly - fy, lz - fz
+        horizontal = bool(cfg.approach_horizontal)
+        d_norm = math.sqrt(dx * dx + dy * dy + (0.0 if horizontal else dz * dz))
+        r0, progress, best = [], [], -1
+        for j, (sx, sy, sz) in enumerate(sites.tolist()):
+            tx, ty, tz = sx - fx, sy - fy, sz - fz
+            r_first = math.sqrt(tx * tx + ty * ty + tz * tz)
+            closing = r_first - math.sqrt((sx - lx) ** 2 + (sy - ly) ** 2 + (sz - lz) ** 2)
+            r0.append(r_first)
+            progress.append(closing)
+            if horizontal:
+                heading = (tx * dx + ty * dy) / max(math.sqrt(tx * tx + ty * ty) * d_norm, 1e-12)
+            else:
+                heading = (tx * dx + ty * dy + tz * dz) / max(r_first * d_norm, 1e-12)
+            if closing >= self.approach_progress_ and heading >= self.approach_heading_ and (best < 0 or closing > progress[best]):
+                best = j
+        site, start = latch
+        if best >= 0:
+            if best != site:
+                site, start = best, r0[best]
+        elif not (cfg.approach_latch and site >= 0 and progress[site] > 0):
+            return False, False, (-1, 0.0)
+        closed = start - (r0[site] - progress[site])
+        return True, closed >= cfg.approach_closing * self.approach_progress_, (site, start)
 
     @staticmethod
     def _elapsed(pf: PhaseParticleFilter, action_of_state: np.ndarray, durations_frames: np.ndarray, n_actions: int, action_names: list[str]) -> dict[str, float]:

@@ -20,8 +20,9 @@ actions are continued."  A worker going back to work heads for a site, so
 a window that closes in on a site as the training transfers do (the
 recogniser's *approach* test) is known motion already, before the wrist is
 back inside the envelope the Mahalanobis test knows: ``approach_frames``
-such frames in a row return (0: off), and an approaching window is no
-evidence of unknown motion in regular mode either.
+frames in a row that are *returning* (approaching, and come far enough
+that way) return (0: off), and an approaching window is no evidence of
+unknown motion in regular mode either.
 """
 
 from __future__ import annotations
@@ -65,12 +66,24 @@ class SafetyMonitor:
         self.start_frame: Optional[int] = None
 
     def step(
-        self, frame: int, d_unknown: Optional[float], match_quality: Optional[float], lost: bool = False, approach: bool = False
+        self,
+        frame: int,
+        d_unknown: Optional[float],
+        match_quality: Optional[float],
+        lost: bool = False,
+        approach: bool = False,
+        returning: Optional[bool] = None,
     ) -> tuple[str, list[Event]]:
-        """One frame's decision; ``approach``: the window heads for a site like a transfer (faster return)."""
+        """One frame's decision.
+
+        ``approach``: the window heads for a site like a transfer (no evidence
+        of unknown motion); ``returning``: it has come back far enough that
+        way to return from safety mode (default: ``approach``).
+        """
         p = self.params
         events: list[Event] = []
         approach = bool(approach) and p.approach_frames > 0 and not lost
+        returning = approach if returning is None else (bool(returning) and approach)
         if d_unknown is None:  # no window yet (start of the sequence): only a lost hand is evidence
             evidence = lost
             clear = False
@@ -96,7 +109,7 @@ class SafetyMonitor:
                 self._run += 1
             else:
                 self._run = 0
-            self._approach_run = self._approach_run + 1 if approach else 0
+            self._approach_run = self._approach_run + 1 if returning else 0
             back = None
             if self._run >= p.exit_frames:
                 back = self._run_start
