@@ -32,6 +32,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--fit-check", default="background", help="the recogniser's fit_check run parameter (off: without the detection check)")
     ap.add_argument("--loop-frames", type=int, default=60, help="segment frames the per-particle loop baseline runs")
     args = ap.parse_args()
 
@@ -57,7 +58,7 @@ def main() -> None:
     times = []
     for r in range(args.repeat):
         t0 = time.perf_counter()
-        for _ in model.run(pkg, "cam1", N=1000, seed=r):
+        for _ in model.run(pkg, "cam1", N=1000, seed=r, fit_check=args.fit_check):
             pass
         times.append(time.perf_counter() - t0)
     T = pkg.meta.frame_count

@@ -293,6 +293,19 @@ class TiedMixtureHMMSet:
             la[t] = logsumexp(la[t - 1][:, None] + log_a, axis=0) + lb[t]
         return float(logsumexp(la[-1] + log_e)), la
 
+    def window_log_likelihood(self, name: str, x: np.ndarray, y: Optional[np.ndarray] = None) -> float:
+        """log P(o | lambda_name) of a window cut from a stream: the forward algorithm with a uniform
+        start over the states and no exit E (the window may begin and end inside the model)."""
+        x, y = self._check_obs(x, y)
+        _log_pi, log_a, _log_e = self._log_params(name)
+        if x.shape[0] == 0:
+            return -math.inf
+        lb = self.emission_logprob(name, x, y)
+        la = lb[0] - math.log(lb.shape[1])
+        for t in range(1, lb.shape[0]):
+            la = logsumexp(la[:, None] + log_a, axis=0) + lb[t]
+        return float(logsumexp(la))
+
     def log_likelihood(self, name: str, x: np.ndarray, y: Optional[np.ndarray] = None) -> float:
         """log P(o | lambda_name) by the forward algorithm, with the terminal probability E."""
         return self.forward(name, x, y)[0]

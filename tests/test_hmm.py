@@ -160,3 +160,20 @@ def test_bad_input_gets_clear_errors(trained):
 def test_logsumexp_all_minus_infinity_is_minus_infinity():
     a = np.full((2, 3), -np.inf)
     assert np.all(logsumexp(a, axis=1) == -np.inf)
+
+
+def test_window_likelihood_is_the_forward_with_free_start_and_no_exit(trained):
+    hmms, _, seqs = trained
+    x, y = seqs["up"][0]
+    m = hmms.models_["up"]
+    lb = hmms.emission_logprob("up", x, y)
+    S, T = m.n_states, len(x)
+    total = 0.0
+    for path in itertools.product(range(S), repeat=min(T, 4)):
+        p = math.exp(lb[0, path[0]]) / S
+        for t in range(1, len(path)):
+            p *= m.transmat_[path[t - 1], path[t]] * math.exp(lb[t, path[t]])
+        total += p
+    assert hmms.window_log_likelihood("up", x[:4], y[:4]) == pytest.approx(math.log(total), rel=1e-9)
+    # a window cut from the middle of a primitive fits its own model better than the reversed one
+    assert hmms.window_log_likelihood("up", x[4:], y[4:]) > hmms.window_log_likelihood("down", x[4:], y[4:])

@@ -133,3 +133,18 @@ def test_carry_symbol_is_learned_per_state(model):
     for n in takes:
         first = model.hmms_.models_[n].discrete_[0].reshape(2, 6).sum(axis=1)  # (free, carrying)
         assert first[0] > first[1]
+
+
+def test_background_prior_is_pooled_and_fit_check_switches(model, samples):
+    """Every type's filler share is shrunk towards the share pooled over all types; fit_check is a validated switch."""
+    kinds = model.start_prior_
+    for typ in kinds:
+        if "enter" in kinds[typ] and BACKGROUND in model.tables(typ).names:
+            prior, _ = model.segment_prior(typ, "enter", [], False)
+            assert prior[model.tables(typ).names.index(BACKGROUND)] > 0  # a pass-by is always possible
+    pkg, _ = samples[0]
+    off = model.recognize(pkg, "cam2", fit_check="off")
+    on = model.recognize(pkg, "cam2", fit_check="background")
+    assert len(on.events) <= len(off.events) + 1  # the check only removes detections (one may move)
+    with pytest.raises(ValueError, match="fit_check"):
+        model.recognize(pkg, "cam2", fit_check="maybe")

@@ -80,6 +80,7 @@ class TrainParams:
     start_prior_pseudocount: float = 0.0
     start_prior_min_share: float = 0.4
     background_share: float = 0.0  # > 0: the background model's fixed share of the start prior
+    background_pool: float = 5.0  # pseudo-segments of the pooled (all object types) background share added to each type's own counts
     presence_symbol: bool = True
     carry_symbol: bool = True
     context_variants: bool = True
@@ -96,6 +97,7 @@ class TrainParams:
     min_background_frames: int = 3
     exit_frames: int = 3
     calibrate_detection: bool = True
+    fit_floor_quantile: float = 0.05  # a detection's window must fit its model at least as well (per frame) as this quantile of its training segments
     task_smoothing: float = 0.05
     task_threshold_fraction: float = 0.5
     task_threshold_quantile: float = 0.1
@@ -133,6 +135,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
     "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold
     "nms_frames": 8,
+    "fit_check": "background",  # "background": a primitive is reported only if its HMM explains the frames before it at least as well as the filler; "floor": as well as its learned floor; "off"
 }
 
 
@@ -209,6 +212,31 @@ def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], cam
         else:
             out[typ] = (round(float(k[0]), 4), round(float(k[1]), 4))
     return out, floor
+
+
+def learn_fit_floors(hmms: TiedMixtureHMMSet, primitives: Mapping[str, list[tuple[np.ndarray, np.ndarray]]], quantile: float) -> tuple[dict[str, float], dict[str, int]]:
+    """Per primitive model, the floor of how well it must explain a detection's window (our addition).
+
+    Eq. 6 normalises the particle weights over the models of one object, so
+    some model always wins, even when none fits (a hand passing an object
+    that training never showed near it).  The check is absolute: the forward
+    log-likelihood per frame of the model on its own training segments; the
+    floor is its ``quantile``; the window is the median training length.
+    Both use :meth:`TiedMixtureHMMSet.window_log_likelihood` (free start
+    state, no exit): a run-time window is not aligned with the primitive's start.
+    At run time a detection stands only if the last window frames (within
+    the pre-segment) score at least the floor.
+    """
+    if not 0 < quantile < 1:
+        raise ValueError(f"fit_floor_quantile must be in (0, 1), got {quantile}")
+    floors, windows = {}, {}
+    for name, segs in primitives.items():
+        per_frame = [hmms.window_log_likelihood(name, x, y) / len(x) for x, y in segs if len(x)]
+        per_frame = [v for v in per_frame if math.isfinite(v)]
+        if per_frame:
+            floors[name] = round(float(np.quantile(per_frame, quantile)), 6)
+            windows[name] = int(np.median([len(x) for x, _ in segs]))
+    return floors, windows
 
 
 def observation_symbols(th: ThreadFeatures, presence: bool, carry: bool = False) -> np.ndarray:
@@ -363,6 +391,8 @@ class TabletopRecognizer(Recognizer):
         self.axis_scale_ = {k: (float(v[0]), float(v[1])) for k, v in (axis_scale or {}).items()}
         self.start_prior_ = {t: {k: dict(c) for k, c in kinds.items()} for t, kinds in (start_prior or {}).items()}
         self.detection_rule_: dict[str, str] = {}
+        self.fit_floor_: dict[str, float] = {}  # model -> floor of the per-frame log-likelihood (learn_fit_floors)
+        self.fit_window_: dict[str, int] = {}  # model -> frames of the window checked (median training length)
         self.vertical_floor_: dict[str, float] = {}
         for t, names in self.object_primitives_.items():
             for n in names:
@@ -438,6 +468,7 @@ class TabletopRecognizer(Recognizer):
         }
         rec = cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
         rec.vertical_floor_ = dict(vertical_floor)
+        rec.fit_floor_, rec.fit_window_ = learn_fit_floors(hmms, data.primitives, tp.fit_floor_quantile)
         if tp.calibrate_detection:
             rec.detection_rule_ = rec._calibrate_detection(samples, camera)
             rec.info_["detection_rule"] = dict(rec.detection_rule_)
@@ -487,6 +518,8 @@ class TabletopRecognizer(Recognizer):
             "start_prior": self.start_prior_,
             "detection_rule": self.detection_rule_,
             "vertical_floor": self.vertical_floor_,
+            "fit_floor": self.fit_floor_,
+            "fit_window": self.fit_window_,
             "info": self.info_,
         }
 
@@ -509,6 +542,8 @@ class TabletopRecognizer(Recognizer):
             raise ValueError("detection_rule values must be 'first', 'peak' or 'last'")
         rec.detection_rule_ = rule
         rec.vertical_floor_ = {str(k): float(v) for k, v in dict(data.get("vertical_floor") or {}).items()}
+        rec.fit_floor_ = {str(k): float(v) for k, v in dict(data.get("fit_floor") or {}).items()}
+        rec.fit_window_ = {str(k): int(v) for k, v in dict(data.get("fit_window") or {}).items()}
         return rec
 
     def threads(self, package: SequencePackage, camera: str):
@@ -575,6 +610,8 @@ class TabletopRecognizer(Recognizer):
                 prior = np.ones(len(names))
             share = self.train_params_.background_share
             is_bg = np.array(names) == BACKGROUND
+            if share <= 0 and is_bg.any() and self.train_params_.background_pool > 0:
+                share = self._pooled_background_share(obj_type, kind, float(prior[~is_bg].sum()))
             if share > 0 and is_bg.any() and prior[~is_bg].sum() > 0:
                 # how often the hand passed an object in the training layouts says little about other layouts
                 prior = np.where(is_bg, share, (1.0 - share) * prior / prior[~is_bg].sum())
@@ -588,6 +625,24 @@ class TabletopRecognizer(Recognizer):
                 prior = prior * mask if np.sum(prior * mask) > 0 else mask
         prior = prior / prior.sum()
         return prior, prior
+
+    def _pooled_background_share(self, obj_type: str, kind: str, primitive_count: float) -> float:
+        """The background's share of a type's start prior, shrunk towards the share pooled over all object types.
+
+        ``(n_bg + k * pooled) / (n_bg + n_prim + k)`` with ``k = background_pool``
+        pseudo-segments: how often a hand merely passes an object depends on
+        the layout, not on the object, and an object the training layout
+        never put in the hand's way (0 background segments) would otherwise
+        let a primitive explain every pass-by (our addition, docs/tabletop.md).
+        """
+        k = self.train_params_.background_pool
+        bg_all = sum(kinds.get(kind, {}).get(BACKGROUND, 0) for kinds in self.start_prior_.values())
+        all_all = sum(sum(kinds.get(kind, {}).values()) for kinds in self.start_prior_.values())
+        if all_all <= 0:
+            return 0.0
+        pooled = bg_all / all_all
+        own_bg = float(self.start_prior_.get(obj_type, {}).get(kind, {}).get(BACKGROUND, 0))
+        return float((own_bg + k * pooled) / (own_bg + primitive_count + k))
 
     def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:
         """Recognise one camera of a package frame by frame (Li et al. II, Fig. 1a)."""
@@ -603,12 +658,15 @@ class TabletopRecognizer(Recognizer):
         hand, threads = self.threads(package, camera)
         T = package.meta.frame_count
         symbols = [observation_symbols(th, self.train_params_.presence_symbol, self.train_params_.carry_symbol) for th in threads]
-        seg_of = []
+        seg_of, seg_start = [], []
         for th in threads:
             lab = np.full(T, -1, dtype=np.int64)
+            first = np.full(T, -1, dtype=np.int64)
             for k, (s, e) in enumerate(segment_thread(th, self.train_params_.exit_frames)):
                 lab[s : e + 1] = k
+                first[s : e + 1] = s
             seg_of.append(lab)
+            seg_start.append(first)
         filters: dict[int, ParticleFilter] = {}
         fired: dict[int, set[str]] = {}
         peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
@@ -624,6 +682,35 @@ class TabletopRecognizer(Recognizer):
 
         nms = int(p["nms_frames"])
         exit_lag = self.train_params_.exit_frames
+        check = str(p["fit_check"])
+        if check not in ("background", "floor", "off"):
+            raise ValueError(f"fit_check must be 'background', 'floor' or 'off', got {check!r}")
+        if check == "background" and not self.has_background_ or check == "floor" and not self.fit_floor_:
+            check = "off"
+        variants_of: dict[str, list[str]] = {}
+        for names_ in self.object_primitives_.values():
+            for n in names_:
+                variants_of.setdefault(reported_symbol(n), []).append(n)
+
+        def fits(reported: str, i: int, frame: int) -> bool:
+            """Whether some model of this primitive explains the frames up to ``frame`` at least as well as its floor."""
+            if check == "off":
+                return True
+            th = threads[i]
+            lo = int(seg_start[i][frame])
+            for n in variants_of.get(reported, [reported]):
+                if n not in self.fit_window_:
+                    return True
+                sl = slice(max(lo, frame - self.fit_window_[n] + 1), frame + 1)
+                ok = th.valid[sl]
+                if not ok.any():
+                    continue
+                x, y = th.continuous[sl][ok], symbols[i][sl][ok]
+                ll = self.hmms_.window_log_likelihood(n, x, y)
+                ref = self.hmms_.window_log_likelihood(BACKGROUND, x, y) if check == "background" else self.fit_floor_[n] * int(ok.sum())
+                if ll >= ref:
+                    return True
+            return False
         for t in range(T):
             trace = TabletopTrace(frame=t, camera=camera)
             h = hand[t]
@@ -669,7 +756,7 @@ class TabletopRecognizer(Recognizer):
                                 run_end = t  # still in the run of frames above the threshold that holds the peak
                             peak_runs[i][rep] = (v0, f0, run_end)
                             peaks[i][rep] = (v0, f0 if rule == "peak" else run_end)
-                        elif pend[k] > best_v and rep not in fired[i]:
+                        elif pend[k] > best_v and rep not in fired[i] and fits(rep, i, t):
                             best_k, best_v = k, float(pend[k])
                     if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
                         name = reported_symbol(names[best_k])
@@ -678,7 +765,8 @@ class TabletopRecognizer(Recognizer):
                 if segment_ends and peaks[i]:
                     # the segment is known to have ended once the hand has been outside for exit_frames frames
                     final = min(T - 1, t + exit_lag)
-                    pending.setdefault(final, []).extend(self._event(n, f, v) for n, (v, f) in self._suppress(peaks[i], nms, max_per_segment))
+                    confirmed = {n: vf for n, vf in peaks[i].items() if fits(n, i, vf[1])}
+                    pending.setdefault(final, []).extend(self._event(n, f, v) for n, (v, f) in self._suppress(confirmed, nms, max_per_segment))
             for ev in sorted(pending.pop(t, []), key=lambda e: e.frame or 0):
                 trace.events.append(ev)
                 detected.append(primitive_symbol(ev.label or "", ev.object or ""))
