@@ -7,12 +7,21 @@ import pytest
 
 from core.workcell.classifiers import (
     MahalanobisKnownClassifier,
+    PathKnownClassifier,
     PolynomialClassifier,
     fuse_discriminants,
     normalise_discriminant,
     quadratic_expansion,
 )
-from core.workcell.features import all_windows, site_distances, sliding_window, transfer_features, transfer_features_batch
+from core.workcell.features import (
+    all_windows,
+    approach_features,
+    segment_distances,
+    site_distances,
+    sliding_window,
+    transfer_features,
+    transfer_features_batch,
+)
 from core.workcell.smoothing import KalmanParams, WristSmoother, smooth_track
 
 
@@ -173,3 +182,41 @@ def test_mahalanobis_displacement_vectors_know_directions():
     assert known[0] > 0.9 and known[1] < 0.01
     again = MahalanobisKnownClassifier.from_dict(clf.to_dict())
     np.testing.assert_allclose(again.d_known(np.tile([0.9, 0.1], (2, 1)), probe), known)
+
+
+def test_segment_distances_and_position_along():
+    starts = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    ends = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 1.0]])  # the second is a point
+    pts = np.array([[0.5, 0.2, 0.0], [-0.3, 0.0, 0.4], [2.0, 0.0, 0.0]])
+    r, s = segment_distances(pts, starts, ends)
+    np.testing.assert_allclose(r[:, 0], [0.2, 0.5, 1.0])
+    np.testing.assert_allclose(s[:, 0], [0.5, 0.0, 1.0])
+    np.testing.assert_allclose(r[:, 1], np.linalg.norm(pts - 1.0, axis=1))
+
+
+def test_approach_features_progress_and_heading():
+    sites = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    towards = np.linspace([0.0, 0.0, 0.5], [0.4, 0.0, 0.2], 8)  # down and towards site 0
+    progress, heading = approach_features(towards[None], sites)
+    r0, r1 = np.linalg.norm(sites[0] - towards[0]), np.linalg.norm(sites[0] - towards[-1])
+    assert progress[0, 0] == pytest.approx(r0 - r1) and progress[0, 0] > 0.3
+    assert 0.9 < heading[0, 0] < 1.0 and heading[0, 1] < 0.3
+    # on the floor plane the descent does not count: straight at site 0
+    _, flat = approach_features(towards[None], sites, horizontal=True)
+    assert flat[0, 0] == pytest.approx(1.0) and flat[0, 1] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_path_classifier_allows_the_arc_mid_way_but_not_near_the_sites():
+    # known motion: close to the path near its ends, arcing up to ~0.1 m away in the middle
+    rng = np.random.default_rng(7)
+    s = rng.random(3000)
+    r = np.abs(0.02 + 0.08 * np.sin(np.pi * s) + rng.normal(0, 0.01 + 0.01 * np.sin(np.pi * s)))
+    clf = PathKnownClassifier(quantile=1.0).fit(r, s)
+    assert clf.mean_[1] == pytest.approx(0.08, abs=0.01)
+    assert np.all(clf.d_known(r, s) == 1.0)  # quantile 1: all the training's known motion accepted
+    near_site, mid_way = clf.d_known(np.array([0.12, 0.12]), np.array([0.02, 0.5]))
+    assert near_site < 0.5 < mid_way
+    again = PathKnownClassifier.from_dict(clf.to_dict())
+    np.testing.assert_allclose(again.d_known(r[:50], s[:50]), clf.d_known(r[:50], s[:50]))
+    with pytest.raises(ValueError, match="path classifier"):
+        PathKnownClassifier().fit(r[:3], s[:3])

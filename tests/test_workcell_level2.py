@@ -130,3 +130,24 @@ def test_segment_extractor():
     seg = SegmentExtractor(confirm_frames=1, min_frames=1)
     ev = seg.step(0, {"a": 1.0}, False, {}) + seg.step(1, {"a": 1.0}, False, {}) + seg.step(2, {}, True, {}, safety_start=2)
     assert [(e.label, e.start_frame, e.end_frame) for e in ev] == [("a", 0, 1)]
+
+
+def test_safety_monitor_approach_return():
+    mon = SafetyMonitor(SafetyParams(enter_unknown=0.5, exit_unknown=0.35, enter_frames=1, exit_frames=3, approach_frames=1))
+    modes = []
+    # 0: known; 1-3: unknown; 4: approaching but not yet back far enough; 5: returning; 6: still far outside, approaching
+    steps = [(0.0, False, False), (0.9, False, False), (1.0, False, False), (1.0, False, False), (1.0, True, False), (1.0, True, True), (0.9, True, False)]
+    events = []
+    for t, (d, approach, returning) in enumerate(steps):
+        m, ev = mon.step(t, d, 1.0, approach=approach, returning=returning)
+        modes.append(m)
+        events += ev
+    assert modes == ["regular", "safety", "safety", "safety", "safety", "regular", "regular"]
+    assert [(e.start_frame, e.end_frame) for e in events] == [(1, 4)]
+    # an approaching window is no evidence of unknown motion; without approach_frames the approach is ignored
+    assert mon.step(7, 0.9, 1.0, approach=True)[0] == "regular"
+    off = SafetyMonitor(SafetyParams(enter_frames=1, approach_frames=0))
+    assert off.step(0, 0.9, 1.0, approach=True, returning=True)[0] == "safety"
+    assert off.step(1, 0.9, 1.0, approach=True, returning=True)[0] == "safety"
+    with pytest.raises(ValueError, match="approach_frames"):
+        SafetyParams(approach_frames=-1)

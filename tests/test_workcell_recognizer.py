@@ -90,9 +90,47 @@ def test_disturbance_enters_and_leaves_safety_mode(workcell_small, trained, runs
             inside = [m for m in modes[a : b + 1]]
             assert "safety" in inside, f"{entry['id']}: no safety mode during disturbance {a}-{b}"
             hit = [ep for ep in episodes if ep[0] <= b and ep[1] >= a]
-            assert hit and hit[0][0] - a <= 20  # entered within ~1.4 s
-            assert hit[-1][1] < b + 40  # and left once the work went on
+            assert hit and hit[0][0] - a <= 12  # entered within ~0.85 s (a reach: it leaves like a transfer)
+            assert b <= hit[-1][1] <= b + 14  # kept until the disturbance ended, left within 1 s after
         assert modes[-1] == "regular"
+
+
+@pytest.fixture(scope="module")
+def teachers_model(tmp_path_factory):
+    """A model trained on two simulated teacher sequences (as the experiment trains), N = 300."""
+    from core.sim.workcell import simulate_sequence, write_sequence
+
+    root = tmp_path_factory.mktemp("workcell_teachers")
+    train = []
+    for seed, person in ((11, "p1"), (12, "p2")):
+        sim = simulate_sequence(seed, person, "train", 400, sequence_id=f"train-{person}", gaps=False)
+        train.append((load_package(write_sequence(sim, root / sim.id, video=False)), sim.annotations))
+    return WorkcellRecognizer.fit(train, N=300, M=60), root
+
+
+@pytest.mark.parametrize("kind, person", [("face", "p4"), ("scratch", "p5")])
+def test_disturbance_enters_within_half_a_second_and_returns_within_one(teachers_model, kind, person):
+    """Hahn et al. Sec. 4: safety mode on a disturbance, regular mode "as soon as the working actions are continued".
+
+    The targets: enter within 0.5 s of the disturbance's first frame, return
+    within 1 s of its last (the worker turns back to the cycle there), no
+    other safety episode.  (Not every disturbance meets them: a reach that
+    first heads along the expected transfer is seen later, docs/results/workcell.md.)
+    """
+    from core.sim.workcell import simulate_sequence, write_sequence
+    from core.workcell.experiment import live_episodes
+
+    model, root = teachers_model
+    sim = simulate_sequence(22, person, "test", 260, sequence_id=f"disturbed-{kind}", disturbances=[kind], gaps=False)
+    pkg = load_package(write_sequence(sim, root / sim.id, video=False))
+    episodes = live_episodes([tr.mode for tr in model.run(pkg)])
+    ((a, b),) = sim.disturbances
+    hit = [(s, e) for s, e in episodes if s <= b and e >= a]
+    assert len(hit) == 1 and len(episodes) == 1, f"episodes {episodes} for the disturbance {a}-{b}"
+    start, end = hit[0]
+    fps = pkg.meta.fps
+    assert 0 <= (start - a) / fps <= 0.5
+    assert end >= b and (end - b) / fps <= 1.0  # safety until the disturbance ends, regular within 1 s after
 
 
 def test_model_round_trip_gives_identical_results(trained, tmp_path):
