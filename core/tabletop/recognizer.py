@@ -135,6 +135,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
     "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold
     "nms_frames": 8,
+    "start_spread": 0.5,  # > 0: particles of a segment's first frame may start in the first share of a model's states
     "fit_check": "background",  # "background": a primitive is reported only if its HMM explains the frames before it at least as well as the filler; "floor": as well as its learned floor; "off"
 }
 
@@ -575,7 +576,8 @@ class TabletopRecognizer(Recognizer):
             if isinstance(p[k], str):
                 p[k] = p[k].lower() in ("1", "true", "yes")
         fp = FilterParams(n_particles=int(p["N"]), n_fresh=int(p["M"]), threshold=float(p["threshold"]), theta_low=float(p["theta_low"]),
-                          theta_high=float(p["theta_high"]), sigma_theta=float(p["sigma_theta"]), scaling=bool(p["scaling"]))
+                          theta_high=float(p["theta_high"]), sigma_theta=float(p["sigma_theta"]), scaling=bool(p["scaling"]),
+                          start_spread=float(p["start_spread"]))
         fp.validate()
         return fp, p
 

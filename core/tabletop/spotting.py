@@ -129,6 +129,7 @@ class FilterParams:
     theta_high: float = 1.2
     sigma_theta: float = 0.1
     scaling: bool = True
+    start_spread: float = 0.0  # > 0: on a segment's first frame a particle may start in the first ceil(spread * S) states (0: Pi only, the paper)
 
     def validate(self) -> None:
         if self.n_particles < 1:
@@ -245,6 +246,10 @@ class ParticleFilter:
         cum = self.prior_cum if self.first_step else self.restart_cum
         p_new = np.minimum(np.searchsorted(cum, rng.random(n_new), side="right"), t.n_models - 1)
         q_new = _categorical(t.flat_cum_start[p_new], rng.random(n_new))
+        if self.first_step and self.params.start_spread > 0:
+            # the hand may enter the vicinity with the primitive already under way (another layout, another view)
+            reach = np.maximum(1, np.ceil(self.params.start_spread * t.n_states[p_new])).astype(np.int64)
+            q_new = np.maximum(q_new, np.minimum((rng.random(n_new) * reach).astype(np.int64), reach - 1))
         self.state = q_cont
         self.prim[idx] = p_new
         self.state[idx] = q_new
