@@ -303,9 +303,15 @@ def _write_markdown(path: Path, report: dict, model: WorkcellRecognizer, data_no
                 lines.append(f"| {r['sequence']} | {r['kind']} | {r['start']}–{r['end']} | not entered | – | – |")
         lines.append("")
         lines.append(
-            "The hand leaves the site at the disturbance's first frame with the slow start of a minimum-jerk reach, "
-            "so for its first few hundred milliseconds it looks like the start of a transfer; the hand is only "
-            "evidently elsewhere once it is farther from every site than known motion ever was in training."
+            "Entry: the path test (docs/workcell.md) flags the wrist once it is farther from every path the HMM "
+            "expects (site of a likely state -> next site of the cycle) than the teachers' known motion was at that "
+            "point of the path. A disturbance that leaves the site sideways, backwards or upwards is seen within "
+            "a few frames; a reach that first heads along the expected transfer (or passes a site) looks like that "
+            "transfer until it overshoots, and is seen late. Return: a window that closes in on a site as the training "
+            "transfers do returns to regular mode before the wrist is back in the known envelope, so the return comes "
+            "while the worker is still on the way back; \"left after its end\" is measured from the first frame after "
+            "the `unknown` segment (the worker turns back to the cycle there), the last column against the begin of "
+            "the next working action (negative: regular mode before that action began)."
         )
     else:
         lines.append(f"No disturbances in this dataset. False safety episodes: {dist['false_episodes']}.")
