@@ -4,13 +4,18 @@ Per frame (one tracked wrist position in, one :class:`WorkcellTrace` out):
 
 1. causal constant-velocity Kalman smoothing of the wrist (:mod:`.smoothing`);
 2. level 1 on the sliding window Z_t (Eq. 1): transfer and working-action
-   polynomial classifiers, the Mahalanobis "known" classifier and the fused,
-   normalised six-class vector d~_output (Eq. 2-3) (:mod:`.classifiers`);
+   polynomial classifiers, the "known" classifier (default: the wrist's
+   distance to the paths the level-2 HMM expects, site of a likely state ->
+   next site of the cycle, against position-dependent training statistics)
+   and the fused, normalised six-class vector d~_output (Eq. 2-3)
+   (:mod:`.classifiers`);
 3. level 2: one CONDENSATION step of the phase particle filter on the cyclic
    HMM (Eq. 4), particle weight = best LDT match of the state's reference
    sub-trajectories (Horn-normalised) x d~_output of the state's class
    (:mod:`.particle_filter`, :mod:`.reference`);
-4. safety mode from d~_unknown and the level-2 matching quality (:mod:`.safety`);
+4. safety mode from d~_unknown and the level-2 matching quality, with the
+   faster return when the window closes in on a site like a transfer
+   (:mod:`.safety`, :meth:`WorkcellRecognizer._approach`);
 5. action segments from the state likelihoods (:mod:`.segments`).
 
 Everything about the scene -- the site names and positions, the action
