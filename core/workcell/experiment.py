@@ -21,20 +21,12 @@ from typing import Optional
 
 import numpy as np
 
-from core.evaluation import score_actions
+from core.evaluation import PAPER_TABLE1, score_actions
 from core.formats import Annotations, Result, SequencePackage, find_packages, load_package, read_annotations
 from core.progress import Progress
 
 from .recognizer import WorkcellRecognizer
 from .task import NON_WORKING
-
-# Hahn et al. Table 1 (20 real test sequences), for the side-by-side table.
-PAPER_TABLE1 = {
-    "screw1": dict(total=26, correct=24, duplicate=1, deletion=2, substitution=0, insertion=0, rr=92.3, wer=7.7, db=216, dbs=902, de=442, des=1076),
-    "screw2": dict(total=23, correct=21, duplicate=2, deletion=2, substitution=0, insertion=2, rr=91.3, wer=17.4, db=777, dbs=702, de=246, des=588),
-    "clean": dict(total=28, correct=27, duplicate=9, deletion=1, substitution=0, insertion=1, rr=96.4, wer=7.1, db=1102, dbs=1753, de=-1180, des=1500),
-    "plug": dict(total=32, correct=30, duplicate=0, deletion=2, substitution=0, insertion=1, rr=93.8, wer=9.4, db=364, dbs=666, de=239, des=319),
-}
 
 ENTER_LIMIT_S = 0.5
 RETURN_LIMIT_S = 1.0
@@ -238,28 +230,28 @@ def _write_markdown(path: Path, report: dict, model: WorkcellRecognizer, data_no
         "|---|" + "---|---|" * len(sites),
     ]
 
-    def row(name: str, ours_key: str, paper_key: str, nd: int = 0) -> str:
+    def row(name: str, key: str, nd: int = 0) -> str:
         cells = []
         for s in sites:
-            o = per.get(s, {}).get(ours_key)
-            p = PAPER_TABLE1.get(s, {}).get(paper_key)
+            o = per.get(s, {}).get(key)
+            p = PAPER_TABLE1.get(s, {}).get(key)
             cells.append(_fmt(o, nd) if isinstance(o, (int, float)) or o is None else str(o))
             cells.append("–" if p is None else (f"{p:.{nd}f}" if isinstance(p, float) else str(p)))
         return f"| {name} | " + " | ".join(cells) + " |"
 
     lines += [
-        row("Total [#]", "total", "total"),
-        row("Correct [#]", "correct", "correct"),
-        row("Duplicate [#]", "duplicate", "duplicate"),
-        row("Deletion [#]", "deletion", "deletion"),
-        row("Substitution [#]", "substitution", "substitution"),
-        row("Insertion [#]", "insertion", "insertion"),
-        row("Recognition rate [%]", "recognition_rate", "rr", 1),
-        row("Word error rate [%]", "word_error_rate", "wer", 1),
-        row("Delay begin, mean [ms]", "delay_begin_mean_ms", "db"),
-        row("Delay begin, std [ms]", "delay_begin_std_ms", "dbs"),
-        row("Delay end, mean [ms]", "delay_end_mean_ms", "de"),
-        row("Delay end, std [ms]", "delay_end_std_ms", "des"),
+        row("Total [#]", "total"),
+        row("Correct [#]", "correct"),
+        row("Duplicate [#]", "duplicate"),
+        row("Deletion [#]", "deletion"),
+        row("Substitution [#]", "substitution"),
+        row("Insertion [#]", "insertion"),
+        row("Recognition rate [%]", "recognition_rate", 1),
+        row("Word error rate [%]", "word_error_rate", 1),
+        row("Delay begin, mean [ms]", "delay_begin_mean_ms"),
+        row("Delay begin, std [ms]", "delay_begin_std_ms"),
+        row("Delay end, mean [ms]", "delay_end_mean_ms"),
+        row("Delay end, std [ms]", "delay_end_std_ms"),
         "",
     ]
     o = table["overall"]
