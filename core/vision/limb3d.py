@@ -78,6 +78,8 @@ DEFAULT_CONES: tuple[tuple[str, float, str, float, float, float], ...] = (
 )
 #: hand length (wrist to hand centre) over forearm length: variants tried at initialisation
 INIT_HAND_RATIOS = (0.30, 0.35, 0.40)
+#: elbow-to-fingertip length variants at initialisation (the blob's ends sit inside the limb's: thin finger tips)
+INIT_LENGTH_SCALES = (1.0, 1.1)
 #: elbow-to-fingertip length of a human hand-forearm limb, for picking the limb's blobs (metres)
 LIMB_LENGTH_RANGE = (0.25, 0.75)
 
@@ -116,6 +118,7 @@ class LimbFitConfig:
     axial_search_m: tuple[float, ...] = (-0.04, 0.0, 0.04)  # chain shifts along the forearm tried with the prediction
     max_jump_m: float = 0.15  # a fit moving a joint farther than this in one frame has diverged
     init_frames: int = 4  # frames whose fits fix the model's lengths at initialisation
+    init_length_sigma_m: float = 0.006  # soft length constraint while fitting the initial variants
     # the forearm length keeps being measured while tracking: a sleeve hides the elbow in some poses
     # only, so a frame's measure is mostly a lower bound and the model takes an upper quantile
     length_frames: int = 10**9
@@ -725,6 +728,50 @@ class LimbFitter:
 # ---------------------------------------------------------------------------
 
 
+def search_hand(fitter: LimbFitter, ev: FrameEvidence, pose: np.ndarray, cfg: LimbFitConfig,
+            shifts_m: Sequence[float] = (0.0,), refine: bool = True) -> np.ndarray:
+    """A vectorised search over the hand's direction at the wrist (the wrist flexes fast), by region separation.
+
+    Candidates: the hand direction turned by ``hand_search_deg`` towards
+    eight directions around it, each with the whole chain shifted along
+    the forearm by ``shifts_m`` (the contour's sides do not fix the
+    chain along its axis); the best-separating candidate replaces the
+    pose if it beats it by ``hand_search_margin`` (refined by a short
+    Gauss-Newton run when ``refine``).
+    """
+    W = pose[1]
+    d = _unit(pose[2] - W)
+    e1, e2 = _perpendicular_pair(d)
+    dirs = [d]
+    for alpha in np.radians(cfg.hand_search_deg):
+        for phi in np.arange(8) * (np.pi / 4):
+            dirs.append(math.cos(alpha) * d + math.sin(alpha) * (math.cos(phi) * e1 + math.sin(phi) * e2))
+    dirs = np.asarray(dirs)
+    u = _unit(pose[1] - pose[0])
+    cands = []
+    for shift in shifts_m:
+        c = np.repeat((pose + shift * u)[None], len(dirs), axis=0)
+        c[:, 2] = c[:, 1] + fitter.model.hand_length * dirs
+        cands.append(c)
+    cands = np.concatenate(cands)
+    sc = fitter.scores(ev, cands)
+    base = fitter.score(ev, pose)
+    order = np.argsort(-sc)[:cfg.energy_finalists]
+    order = order[sc[order] >= base + cfg.hand_search_margin]
+    if not len(order):
+        return pose
+    # the finalists and the fit compete by the region energy, which also counts uncovered limb pixels
+    energy = fitter.energies(ev, np.concatenate([pose[None], cands[order]]))
+    best = int(np.argmax(energy))
+    if best == 0:
+        return pose
+    chosen = cands[order[best - 1]]
+    if not refine:
+        return chosen
+    refined = fitter.fit(ev, chosen, chosen, search_px=(5.0, 4.0))
+    return refined if fitter.energies(ev, refined[None])[0] >= energy[best] else chosen
+
+
 @dataclass
 class _Hypothesis:
     pose: np.ndarray
@@ -800,7 +847,7 @@ class LimbTracker:
         maps = self.evidence.frame(frames, rois)
         for k, (hyp, pred) in enumerate(zip(self.hyps, preds)):
             new = self.fitter.fit(maps, pred, pred)
-            new = self._search_hand(maps, new, cfg.axial_search_m)
+            new = search_hand(self.fitter, maps, new, cfg, cfg.axial_search_m)
             if not self._plausible(new, hyp.pose):
                 new = hyp.pose.copy()  # a diverged fit: hold the last pose, the other hypothesis may carry on
             hyp.velocity = new - hyp.pose
@@ -835,50 +882,6 @@ class LimbTracker:
             self._measure_forearm(maps, win.pose)
         self.frame_index += 1
         return win.pose.copy()
-
-    def _search_hand(self, ev: "FrameEvidence", pose: np.ndarray, shifts_m: Sequence[float] = (0.0,),
-                     refine: bool = True) -> np.ndarray:
-        """A vectorised search over the hand's direction at the wrist (the wrist flexes fast), by region separation.
-
-        Candidates: the hand direction turned by ``hand_search_deg`` towards
-        eight directions around it, each with the whole chain shifted along
-        the forearm by ``shifts_m`` (the contour's sides do not fix the
-        chain along its axis); the best-separating candidate replaces the
-        pose if it beats it by ``hand_search_margin`` (refined by a short
-        Gauss-Newton run when ``refine``).
-        """
-        cfg = self.config
-        W = pose[1]
-        d = _unit(pose[2] - W)
-        e1, e2 = _perpendicular_pair(d)
-        dirs = [d]
-        for alpha in np.radians(cfg.hand_search_deg):
-            for phi in np.arange(8) * (np.pi / 4):
-                dirs.append(math.cos(alpha) * d + math.sin(alpha) * (math.cos(phi) * e1 + math.sin(phi) * e2))
-        dirs = np.asarray(dirs)
-        u = _unit(pose[1] - pose[0])
-        cands = []
-        for shift in shifts_m:
-            c = np.repeat((pose + shift * u)[None], len(dirs), axis=0)
-            c[:, 2] = c[:, 1] + self.model.hand_length * dirs
-            cands.append(c)
-        cands = np.concatenate(cands)
-        sc = self.fitter.scores(ev, cands)
-        base = self.fitter.score(ev, pose)
-        order = np.argsort(-sc)[:cfg.energy_finalists]
-        order = order[sc[order] >= base + cfg.hand_search_margin]
-        if not len(order):
-            return pose
-        # the finalists and the fit compete by the region energy, which also counts uncovered limb pixels
-        energy = self.fitter.energies(ev, np.concatenate([pose[None], cands[order]]))
-        best = int(np.argmax(energy))
-        if best == 0:
-            return pose
-        chosen = cands[order[best - 1]]
-        if not refine:
-            return chosen
-        refined = self.fitter.fit(ev, chosen, chosen, search_px=(5.0, 4.0))
-        return refined if self.fitter.energies(ev, refined[None])[0] >= energy[best] else chosen
 
     def _measure_forearm(self, ev: "FrameEvidence", pose: np.ndarray) -> None:
         """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quantile."""
@@ -1036,21 +1039,23 @@ def orient_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], start: np
 
     The blob's two ends look alike at this resolution (the palm is nearly as
     wide as the elbow, a sleeve may narrow the elbow end); the cone model is
-    not symmetric, so the region separation of the two fitted orientations tells them apart.
+    not symmetric, so the region energy of the two fitted orientations (each with the
+    hand-direction search, the wrist may be bent sharply) tells them apart.
     """
     E, W, H = start
     total = float(np.linalg.norm(W - E) + TIP_FRACTION * np.linalg.norm(H - W))
     tip = W + TIP_FRACTION * (H - W)
     ratio = INIT_HAND_RATIOS[len(INIT_HAND_RATIOS) // 2]
     forearm = total / (1.0 + TIP_FRACTION * ratio)
-    loose = replace(config, length_sigma_m=0.03, motion_sigma_m=0.3)
+    loose = replace(config, length_sigma_m=config.init_length_sigma_m, motion_sigma_m=0.3)
     best = None
     for elbow, finger in ((E, tip), (tip, E)):
         u = _unit(finger - elbow)
         cand = np.stack([elbow, elbow + forearm * u, elbow + (1 + ratio) * forearm * u])
         fitter = LimbFitter(cameras, LimbModel(forearm, ratio * forearm), loose)
         pose = fitter.fit(ev, cand, cand, search_px=(16.0, 12.0, 9.0, 7.0, 5.0), fine_px=())
-        s = fitter.score(ev, pose)
+        pose = search_hand(fitter, ev, pose, loose, config.axial_search_m)  # the wrist may be bent sharply
+        s = fitter.energies(ev, pose[None])[0]
         if best is None or s > best[0]:
             best = (s, cand)
     return best[1]
@@ -1062,11 +1067,14 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
 
     For every hand-to-forearm ratio of :data:`INIT_HAND_RATIOS` the coarse
     pose (same elbow-to-fingertip line) is fitted to the first frames in turn
-    with loose length constraints; the variant whose fits separate the limb
-    probability best wins, and the median lengths of its fits become the
+    with loose length constraints (with the hand-direction search and the
+    forearm measured to the skin's end at the elbow); the variant with the
+    best region energy wins, and the median lengths of its fits become the
     model's.  Returns the fitted pose of the first frame and the model.
     """
-    loose = replace(config, length_sigma_m=0.03, motion_sigma_m=0.3,
+    # lengths stay stiff inside a fit (free lengths let the chain fold up); they vary between variants
+    # and through the forearm's measured end
+    loose = replace(config, length_sigma_m=config.init_length_sigma_m, motion_sigma_m=0.3,
                     search_px=(16.0, 12.0, 9.0, 7.0, 5.0, 4.0, 3.0, 2.0, 2.0))
     E, W, H = start
     u = _unit(H - E)
@@ -1079,15 +1087,17 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
     E, W, H = start
     u = _unit(H - E)
     best = None
-    for ratio in INIT_HAND_RATIOS:
-        forearm = total / (1.0 + TIP_FRACTION * ratio)
+    for ratio, scale in itertools.product(INIT_HAND_RATIOS, INIT_LENGTH_SCALES):
+        forearm = scale * total / (1.0 + TIP_FRACTION * ratio)
         model = LimbModel(forearm, ratio * forearm)
-        cand = np.stack([E, E + forearm * u, E + (1 + ratio) * forearm * u])
+        e = E - 0.5 * (scale - 1.0) * total * u  # longer variants grow at both ends
+        cand = np.stack([e, e + forearm * u, e + (1 + ratio) * forearm * u])
         fitter = LimbFitter(cameras, model, loose)
         poses, scores = [], []
         pose = cand
         for maps in map_seq:
             pose = fitter.fit(maps, pose, pose)
+            pose = search_hand(fitter, maps, pose, config, config.axial_search_m)
             length = measure_forearm_length(maps, cameras, fitter.model, pose, config)
             if length is not None:
                 pose = pose.copy()
@@ -1095,7 +1105,7 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
             fitter.model = LimbModel(float(np.linalg.norm(pose[1] - pose[0])), float(np.linalg.norm(pose[2] - pose[1])))
             pose = fitter.fit(maps, pose, pose, search_px=(4.0, 3.0))
             poses.append(pose)
-            scores.append(fitter.score(maps, pose))
+            scores.append(fitter.energies(maps, pose[None])[0])
         s = float(np.mean(scores))
         if best is None or s > best[0]:
             best = (s, poses)
