@@ -91,7 +91,7 @@ def main() -> None:
           f"per-particle Python loop {t_loop * 1e3:.2f} ms -> {t_loop / t_vec:.1f}x faster")
 
     # -- 2. Baum-Welch against hmmlearn ---------------------------------------
-    td = extract_training_data(samples, "cam2", model.train_params_, model.axis_scale_)
+    td = extract_training_data(samples, "cam2", model.train_params_, model.axis_scale_, model.vertical_floor_, model.radius_rules_)
     seqs = dict(sorted(td.primitives.items()))
     n_states = {k: model.hmms_.models_[k].n_states for k in seqs}
     n_iter = 10

@@ -263,13 +263,14 @@ def segment_start_kind(track: ObjectTrack, start: int) -> str:
     return "appear" if start > 0 and not track.present[start - 1] else "enter"
 
 
-def package_threads(package: SequencePackage, camera: str, beta: float, radius_rule: str = "half_width",
+def package_threads(package: SequencePackage, camera: str, beta: float, radius_rule: str | dict[str, str] = "half_width",
                     axis_scale: Optional[dict[str, tuple[float, float]]] = None,
                     vertical_floor: Optional[dict[str, float]] = None) -> tuple[np.ndarray, list[ThreadFeatures]]:
     """Hand positions (T, 2) and one :class:`ThreadFeatures` per object of one camera.
 
     ``axis_scale`` maps an object type to its learned vicinity scale (missing types: 1, 1),
     ``vertical_floor`` to its learned vertical floor (missing: none).
+    ``radius_rule`` one rule for all objects or a rule per object type (missing types: ``half_max``).
     """
     try:
         cam = package.meta.camera(camera)
@@ -284,7 +285,10 @@ def package_threads(package: SequencePackage, camera: str, beta: float, radius_r
     tracks = object_tracks(package.objects, camera, T)
     scale = axis_scale or {}
     floor = vertical_floor or {}
-    threads = [thread_features(tr, hand, cam, beta, radius_rule, scale.get(tr.type, (1.0, 1.0)), floor.get(tr.type, 0.0)) for tr in tracks]
+    def rule_of(typ: str) -> str:
+        return radius_rule.get(typ, "half_max") if isinstance(radius_rule, dict) else radius_rule
+
+    threads = [thread_features(tr, hand, cam, beta, rule_of(tr.type), scale.get(tr.type, (1.0, 1.0)), floor.get(tr.type, 0.0)) for tr in tracks]
     missing = [carried_objects(tr) for tr in tracks]
     total = np.sum(missing, axis=0) if missing else np.zeros(T, dtype=np.int64)
     for th, own in zip(threads, missing):

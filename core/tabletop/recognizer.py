@@ -69,7 +69,7 @@ class TrainParams:
     """Choices the paper leaves open (defaults and reasons: docs/tabletop.md)."""
 
     beta: float = 3.0  # Li et al. III-A
-    radius_rule: str = "half_max"
+    radius_rule: str = "half_max"  # or "learn": per object type, half_width where it covers the training labels as well as half_max
     adapt_vicinity: bool = True
     vicinity_quantile: float = 0.9
     vicinity_target: float = 0.7
@@ -99,7 +99,7 @@ class TrainParams:
     calibrate_detection: bool = True
     fit_floor_quantile: float = 0.05  # a detection's window must fit its model at least as well (per frame) as this quantile of its training segments
     task_smoothing: float = 0.05
-    task_threshold_fraction: float = 0.5
+    task_threshold_fraction: float = 0.0  # Th_i = 0: a task must explain the sequence better than the random model (0.5 rejected 6 of 108 clean sequences)
     task_threshold_quantile: float = 0.1
     seed: int = 0
 
@@ -154,7 +154,31 @@ class TrainingData:
     start_counts: dict[tuple[str, str], dict[str, int]]
 
 
-def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
+def learn_radius_rules(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> dict[str, str]:
+    """Per object type, the object radius rule of Eq. 2 (our addition, ``radius_rule="learn"``).
+
+    The footprint rule ``half_width`` (the vicinity lies on the table plane)
+    is used for a type when its pre-segments contain at least as many of the
+    type's labeled time stamps as those of ``half_max`` (the larger image
+    extent, which grows with a tall object's height); otherwise ``half_max``.
+    A smaller vicinity keeps passing hands out (the plant), but where the
+    hand's grasp of a small object lies outside the footprint (putting a
+    narrow box down) the larger extent is needed.
+    """
+    covered: dict[str, dict[str, int]] = {}
+    for rule in ("half_width", "half_max"):
+        for pkg, ann in samples:
+            _hand, threads = package_threads(pkg, camera, tp.beta, rule)
+            segs = {i: segment_thread(th, tp.exit_frames) for i, th in enumerate(threads)}
+            for lab in ann.layer("primitive"):
+                hit = any(s <= lab.end_frame <= e for i, th in enumerate(threads) if th.track.type == lab.object for s, e in segs[i])
+                covered.setdefault(lab.object or "", {}).setdefault(rule, 0)
+                covered[lab.object or ""][rule] += int(hit)
+    return {typ: ("half_width" if c.get("half_width", 0) >= c.get("half_max", 0) else "half_max") for typ, c in sorted(covered.items())}
+
+
+def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams,
+                         radius_rules: Optional[dict[str, str]] = None) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
     """Per object type, how much to widen the Eq. 2 vicinity so the labeled manipulations lie inside it.
 
     For every primitive label, the hand's closest approach to an object of
@@ -179,7 +203,7 @@ def learn_vicinity_scale(samples: list[tuple[SequencePackage, Annotations]], cam
     ratios: dict[str, list[tuple[float, float]]] = {}
     over_a: dict[str, list[float]] = {}
     for pkg, ann in samples:
-        hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule)
+        hand, threads = package_threads(pkg, camera, tp.beta, radius_rules or tp.radius_rule)
         for lab in ann.layer("primitive"):
             best = None
             for th in threads:
@@ -267,7 +291,8 @@ def _window_obs(th: ThreadFeatures, f0: int, f1: int, presence: bool, carry: boo
 
 
 def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams,
-                          axis_scale: Optional[dict[str, tuple[float, float]]] = None, vertical_floor: Optional[dict[str, float]] = None) -> TrainingData:
+                          axis_scale: Optional[dict[str, tuple[float, float]]] = None, vertical_floor: Optional[dict[str, float]] = None,
+                          radius_rules: Optional[dict[str, str]] = None) -> TrainingData:
     """Cut the labeled primitives (and the background between them) out of the pre-segments of one camera."""
     prims: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     background: list[tuple[np.ndarray, np.ndarray]] = []
@@ -275,7 +300,7 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
     start_counts: dict[tuple[str, str], dict[str, int]] = {}
     seg_lists: list[tuple[tuple[str, str], set[str]]] = []
     for pkg, ann in samples:
-        _hand, threads = package_threads(pkg, camera, tp.beta, tp.radius_rule, axis_scale, vertical_floor)
+        _hand, threads = package_threads(pkg, camera, tp.beta, radius_rules or tp.radius_rule, axis_scale, vertical_floor)
         segs = [segment_thread(th, tp.exit_frames) for th in threads]
         used: list[list[tuple[int, int]]] = [[] for _ in threads]
         seg_models: dict[tuple[int, int], set[str]] = {}
@@ -392,6 +417,7 @@ class TabletopRecognizer(Recognizer):
         self.axis_scale_ = {k: (float(v[0]), float(v[1])) for k, v in (axis_scale or {}).items()}
         self.start_prior_ = {t: {k: dict(c) for k, c in kinds.items()} for t, kinds in (start_prior or {}).items()}
         self.detection_rule_: dict[str, str] = {}
+        self.radius_rules_: dict[str, str] = {}  # object type -> radius rule (radius_rule="learn")
         self.fit_floor_: dict[str, float] = {}  # model -> floor of the per-frame log-likelihood (learn_fit_floors)
         self.fit_window_: dict[str, int] = {}  # model -> frames of the window checked (median training length)
         self.vertical_floor_: dict[str, float] = {}
@@ -426,8 +452,9 @@ class TabletopRecognizer(Recognizer):
                 raise ValueError(f"package {pkg.id!r} has no hand observations (hand2d.csv); run detection first")
         if not any(ann.layer("primitive") for _, ann in samples):
             raise ValueError("the annotations hold no primitive labels to train on")
-        axis_scale, vertical_floor = learn_vicinity_scale(samples, camera, tp) if tp.adapt_vicinity else ({}, {})
-        data = extract_training_data(samples, camera, tp, axis_scale, vertical_floor)
+        radius_rules = learn_radius_rules(samples, camera, tp) if tp.radius_rule == "learn" else {}
+        axis_scale, vertical_floor = learn_vicinity_scale(samples, camera, tp, radius_rules) if tp.adapt_vicinity else ({}, {})
+        data = extract_training_data(samples, camera, tp, axis_scale, vertical_floor, radius_rules)
         if not data.primitives:
             raise ValueError(f"no labeled primitive lies in an object vicinity of camera {camera!r}: nothing to train on")
         sequences: dict[str, list[tuple[np.ndarray, np.ndarray]]] = dict(sorted(data.primitives.items()))
@@ -469,6 +496,7 @@ class TabletopRecognizer(Recognizer):
         }
         rec = cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
         rec.vertical_floor_ = dict(vertical_floor)
+        rec.radius_rules_ = dict(radius_rules)
         rec.fit_floor_, rec.fit_window_ = learn_fit_floors(hmms, data.primitives, tp.fit_floor_quantile)
         if tp.calibrate_detection:
             rec.detection_rule_ = rec._calibrate_detection(samples, camera)
@@ -520,6 +548,7 @@ class TabletopRecognizer(Recognizer):
             "detection_rule": self.detection_rule_,
             "vertical_floor": self.vertical_floor_,
             "fit_floor": self.fit_floor_,
+            "radius_rules": self.radius_rules_,
             "fit_window": self.fit_window_,
             "info": self.info_,
         }
@@ -543,13 +572,14 @@ class TabletopRecognizer(Recognizer):
             raise ValueError("detection_rule values must be 'first', 'peak' or 'last'")
         rec.detection_rule_ = rule
         rec.vertical_floor_ = {str(k): float(v) for k, v in dict(data.get("vertical_floor") or {}).items()}
+        rec.radius_rules_ = {str(k): str(v) for k, v in dict(data.get("radius_rules") or {}).items()}
         rec.fit_floor_ = {str(k): float(v) for k, v in dict(data.get("fit_floor") or {}).items()}
         rec.fit_window_ = {str(k): int(v) for k, v in dict(data.get("fit_window") or {}).items()}
         return rec
 
     def threads(self, package: SequencePackage, camera: str):
         """Hand and per-object thread features of one camera with this model's learned vicinities."""
-        return package_threads(package, camera, self.train_params_.beta, self.train_params_.radius_rule, self.axis_scale_, self.vertical_floor_)
+        return package_threads(package, camera, self.train_params_.beta, self.radius_rules_ or self.train_params_.radius_rule, self.axis_scale_, self.vertical_floor_)
 
     # -- recognition ------------------------------------------------------------
 
