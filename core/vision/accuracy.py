@@ -2,7 +2,7 @@
 
     python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4]
     python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15]
-    python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth]
+    python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
 
 ``hand``: renders the tabletop sequence (frames pass through JPEG at the
 videos' quality, as the MJPG files do), tracks the hand per camera and
@@ -133,14 +133,19 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
     return out
 
 
-def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool = False) -> dict[str, float]:
+def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool = False,
+                  distance: float | None = None) -> dict[str, float]:
     """Track a rendered workcell sequence's limb (frames JPEG-encoded in memory, decoded on demand as a video
     is read) and compare with the simulator's noise-free joints; the background is learnt from the whole clip."""
     from ..sim import workcell as wc
     from ..sim.workcell_render import JPEG_QUALITY, CameraRenderer, lighting_gain
     from . import limb3d as L
 
-    sim = wc.simulate_sequence(seed, person, "test", max(frames, 20), video=True)
+    viewpoint = None
+    if distance is not None:  # the sequence's random viewpoint, at the given rig distance
+        viewpoint = wc.random_viewpoint(np.random.default_rng(seed))
+        viewpoint.distance_m = float(distance)
+    sim = wc.simulate_sequence(seed, person, "test", max(frames, 20), video=True, viewpoint=viewpoint)
     gain = lighting_gain(frames, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
     rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
     encoded = [[cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]
@@ -196,6 +201,7 @@ def main(argv=None) -> int:
     l.add_argument("--seed", type=int, default=5)
     l.add_argument("--frames", type=int, default=80)
     l.add_argument("--from-truth", action="store_true")
+    l.add_argument("--distance", type=float, default=None, help="rig distance in metres (default: the sequence's random viewpoint)")
     a = ap.parse_args(argv)
     if a.what == "hand":
         res = hand_accuracy(a.person, a.task, a.repetition, a.seed, a.frames)
@@ -213,7 +219,7 @@ def main(argv=None) -> int:
         print(f"all cameras: found {100 * sum(r['found'] for r in res.values()) / max(tot, 1):.1f} % of {tot} object-frames, "
               f"events on time {sum(r['events_on_time'] for r in res.values())}/{sum(r['events'] for r in res.values())}")
     else:
-        r = limb_accuracy(a.person, a.seed, a.frames, a.from_truth)
+        r = limb_accuracy(a.person, a.seed, a.frames, a.from_truth, a.distance)
         print("  ".join(f"{k} {v:.2f}" for k, v in r.items()))
     return 0
 
