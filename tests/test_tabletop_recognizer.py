@@ -148,3 +148,10 @@ def test_background_prior_is_pooled_and_fit_check_switches(model, samples):
     assert len(on.events) <= len(off.events) + 1  # the check only removes detections (one may move)
     with pytest.raises(ValueError, match="fit_check"):
         model.recognize(pkg, "cam2", fit_check="maybe")
+
+
+def test_filter_follows_the_unconfirmed_exit(model, samples):
+    """With follow_exit the filter also runs while the hand is outside for fewer than exit_frames frames."""
+    pkg, _ = samples[0]
+    frames = {flag: sum(len(t.particles) for t in model.run(pkg, "cam2", N=100, follow_exit=flag)) for flag in (False, True)}
+    assert frames[True] > frames[False]

@@ -136,6 +136,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold
     "nms_frames": 8,
     "start_spread": 0.5,  # > 0: particles of a segment's first frame may start in the first share of a model's states
+    "follow_exit": True,  # the filter also sees the frames while the segment's end is not yet confirmed (hand outside < exit_frames)
     "fit_check": "background",  # "background": a primitive is reported only if its HMM explains the frames before it at least as well as the filler; "floor": as well as its learned floor; "off"
 }
 
@@ -602,7 +603,7 @@ class TabletopRecognizer(Recognizer):
         if unknown:
             raise ValueError(f"unknown tabletop parameter(s): {', '.join(unknown)} (known: {', '.join(RUN_DEFAULTS)})")
         p = {**RUN_DEFAULTS, **params}
-        for k in ("scaling", "top_down"):
+        for k in ("scaling", "top_down", "follow_exit"):
             if isinstance(p[k], str):
                 p[k] = p[k].lower() in ("1", "true", "yes")
         fp = FilterParams(n_particles=int(p["N"]), n_fresh=int(p["M"]), threshold=float(p["threshold"]), theta_low=float(p["theta_low"]),
@@ -687,6 +688,7 @@ class TabletopRecognizer(Recognizer):
             raise ValueError(f"unknown camera {camera!r} for package {package.id!r} (cameras: {', '.join(package.meta.camera_ids)})")
         rng = np.random.default_rng(int(p["seed"]))
         max_per_segment = int(p["max_per_segment"])
+        follow_exit = bool(p["follow_exit"])
         hand, threads = self.threads(package, camera)
         T = package.meta.frame_count
         symbols = [observation_symbols(th, self.train_params_.presence_symbol, self.train_params_.carry_symbol) for th in threads]
@@ -694,7 +696,12 @@ class TabletopRecognizer(Recognizer):
         for th in threads:
             lab = np.full(T, -1, dtype=np.int64)
             first = np.full(T, -1, dtype=np.int64)
-            for k, (s, e) in enumerate(segment_thread(th, self.train_params_.exit_frames)):
+            segs = segment_thread(th, self.train_params_.exit_frames)
+            for k, (s, e) in enumerate(segs):
+                if follow_exit:
+                    # until the hand has been outside for exit_frames frames the segment is not known to have ended
+                    nxt = segs[k + 1][0] if k + 1 < len(segs) else T
+                    e = min(e + self.train_params_.exit_frames - 1, nxt - 1, T - 1)
                 lab[s : e + 1] = k
                 first[s : e + 1] = s
             seg_of.append(lab)
