@@ -64,7 +64,7 @@ def bench_hand(frames_n: int) -> None:
     t_mask = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scene = median_scene([frames[i] for i in scene_sample_frames(n)])
+    scene = median_scene([frames[i] for i in scene_sample_frames(n)], AdaptiveSkinModel())
     t_scene = time.perf_counter() - t0
 
     best = None

@@ -19,6 +19,8 @@ from core.video import FrameWriter
 from core.vision.pipeline import detect_observations, detect_package, open_camera_videos
 
 N_TABLETOP = 75
+#: share of the visible frames of the clip tracked within 8 px, measured (docs/results/vision.md)
+KEPT_MEASURED = 0.78
 
 
 def _short_tabletop(root: Path, n: int = N_TABLETOP):
@@ -108,7 +110,8 @@ def detected_tabletop(short_tabletop, tmp_path_factory):
 
 
 def _hand_figures(pkg, sim, masks):
-    """Median error (px) over visible+tracked frames, and the tracked share of the visible frames."""
+    """Median error (px) over visible+tracked frames, the tracked share of the visible frames, their number,
+    and the share of visible frames tracked within 8 px (the track is "kept")."""
     errs, visible, tracked = [], 0, 0
     yy, xx = np.ogrid[:240, :320]
     for cam in pkg.meta.camera_ids:
@@ -122,7 +125,7 @@ def _hand_figures(pkg, sim, masks):
             if np.all(np.isfinite(xy[f])):
                 tracked += 1
                 errs.append(float(np.hypot(*(xy[f] - truth[f]))))
-    return float(np.median(errs)), tracked / max(visible, 1), visible
+    return float(np.median(errs)), tracked / max(visible, 1), visible, float(np.sum(np.array(errs) <= 8.0)) / max(visible, 1)
 
 
 def test_tabletop_detection_from_video(detected_tabletop):
@@ -130,12 +133,13 @@ def test_tabletop_detection_from_video(detected_tabletop):
     out, pkg, sim, masks = detected_tabletop
     assert pkg.hand is not None and pkg.objects is not None
     assert (out / "hand2d.csv").is_file() and (out / "objects.csv").is_file() and (out / "cam1.avi").exists()
-    median, kept, visible = _hand_figures(pkg, sim, masks)
+    median, tracked, visible, kept = _hand_figures(pkg, sim, masks)
     assert visible > 200
-    # measured on this clip (docs/results/vision.md): a position in every visible frame (the resting hand
-    # of the first frames included), median 5.2 px: the arm-end choice and occluded hands still cost accuracy
-    assert kept >= 0.98
-    assert median < 6.0
+    # measured on this clip (docs/results/vision.md): a position in 99.7 % of the visible frames (the
+    # resting hand of the first frames included), median 3.6 px, within 8 px in 78 % of them
+    assert tracked >= 0.98
+    assert median < 4.0
+    assert kept >= KEPT_MEASURED - 0.02
 
 
 def _object_hits(pkg, sim, frame: int = 10) -> tuple[int, int]:
@@ -165,7 +169,7 @@ def test_tabletop_objects_meet_target(detected_tabletop):
 @pytest.mark.xfail(strict=True, reason="below the brief's target on the simulator renders; figures in docs/results/vision.md")
 def test_tabletop_hand_meets_target(detected_tabletop):
     _, pkg, sim, masks = detected_tabletop
-    median, kept, _ = _hand_figures(pkg, sim, masks)
+    median, _, _, kept = _hand_figures(pkg, sim, masks)
     assert median <= 3.0 and kept >= 0.98
 
 

@@ -32,11 +32,12 @@ def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
     return cv2.imdecode(enc, cv2.IMREAD_COLOR)
 
 
-def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9) -> dict[str, dict[str, float]]:
+def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9,
+                  smooth: bool = True) -> dict[str, dict[str, float]]:
     from ..sim import tabletop as tt
     from ..sim.tabletop_render import VIDEO_QUALITY, render_frames
     from .hand_tracker import HandTracker, scene_sample_frames
-    from .skin import median_scene
+    from .skin import AdaptiveSkinModel, median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
     out = {}
@@ -49,7 +50,7 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
             if f >= n:
                 break
             clip.append((_jpeg(frame, VIDEO_QUALITY), mask))
-        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i][0] for i in scene_sample_frames(n)]))
+        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i][0] for i in scene_sample_frames(n)], AdaptiveSkinModel()))
         est = np.full((n, 2), np.nan)
         visible = np.zeros(n, bool)
         for f, (frame, mask) in enumerate(clip):
@@ -62,6 +63,9 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
         for f, xy in tracker.pop_revisions().items():
             if f < n and not np.isfinite(est[f, 0]):
                 est[f] = xy
+        if smooth:
+            joint = tracker.smoothed_track(n)
+            est = np.where(np.isfinite(joint), joint, est)
         err = np.hypot(*(est - truth[:n]).T)
         errs = err[visible & np.isfinite(err)]
         n_vis = int(visible.sum())
@@ -91,7 +95,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
     from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, template_image
     from .hand_tracker import HandTracker, scene_sample_frames
     from .objects import ObjectPresenceTracker, SiftObjectRecognizer
-    from .skin import median_scene
+    from .skin import AdaptiveSkinModel, median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
     rec = SiftObjectRecognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
@@ -99,7 +103,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
     for cam in sim.cameras:
         n = min(frames, sim.frame_count)
         clip = [_jpeg(fr, VIDEO_QUALITY) for f, fr in zip(range(n), render_frames(sim, cam))]
-        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i] for i in scene_sample_frames(n)]))
+        tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i] for i in scene_sample_frames(n)], AdaptiveSkinModel()))
         presence = ObjectPresenceTracker(cam, rec, sift_every=sift_every)
         for fr in clip:
             tracker.step(fr)

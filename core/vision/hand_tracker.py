@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Iterable, Optional
 
@@ -82,7 +83,7 @@ class HandTrackerConfig:
     confirm_frames: int = 3  # consecutive detections before a candidate becomes the track
     min_motion_px: float = 3.0  # ... over which it must move this far (net): still things are not the hand ...
     min_motion_fraction: float = 0.6  # ... and change this much of its area (summed over frames, frame differencing)
-    still_confirm_frames: int = 5  # with a scene learnt from the whole video, a blob seen this long is confirmed unmoving
+    still_confirm_frames: int = 30  # with a scene learnt from the video, a blob seen this long is confirmed unmoving (2 s: a moving hand is preferred)
     roi_margin_px: int = 16  # margin of the tracking region around the prediction and the arm's last box
     scene_threshold: float = 12.0  # summed |B|+|G|+|R| difference from the static scene that counts as foreground ...
     scene_spread_factor: float = 2.5  # ... plus this many times the pixel's mean absolute deviation
@@ -98,17 +99,24 @@ class HandTrackerConfig:
     adapt_after_steady: int = 4  # later, adapt only after this many consecutive tracked frames
     background_every: int = 45  # frames between background-histogram updates of the colour model
     elongation_min: float = 1.6  # a blob less elongated than this (axis ratio) is the hand alone
-    hand_length_radii: float = 2.2  # the hand's length along the forearm, in hand half-widths
+    hand_length_radii: float = 2.0  # the hand's length along the forearm, in hand half-widths (the hand point: centroid of that end)
     root_from_top: bool = True  # before an anchor is learnt, the arm comes from the top of the image (person behind the table)
     anchor_rate: float = 0.05  # running-mean rate of the root anchor
     anchor_min_frames: int = 8  # root observations before the anchor is trusted
     anchor_margin: float = 0.3  # the hand end must be farther from the anchor by this fraction of the arm's length ...
     end_swap_frames: int = 3  # ... for this many consecutive frames before the track swaps ends
-    end_swap_by_motion: bool = False  # before the anchor is trusted, swap ends when the other end moves more
-    end_motion_decay: float = 0.9  # forgetting factor of the per-end motion sums
-    end_swap_ratio: float = 1.5  # swap to the other end when it moved this much more ...
-    end_swap_px: float = 3.0  # ... plus this margin (px)
+    spread_window: int = 45  # frames over which both arm ends' spread is compared (3 s) ...
+    spread_min_frames: int = 20  # ... once this many are in
+    spread_ratio: float = 1.5  # the root end may not spread more than this times the hand end ...
+    spread_px: float = 2.0  # ... plus this (px), else the ends are swapped
     min_area_ratio: float = 0.2  # a blob smaller than this fraction of the tracked area cannot take the track from afar
+    smooth_hand_px: float = 5.0  # offline smoothing (smooth_hand_track): scale of the hand's frame-to-frame motion ...
+    smooth_root_px: float = 5.0  # ... and of the arm root's
+    smooth_max_jump_px: float = 40.0  # the hand does not jump farther between frames
+    smooth_none_cost: float = 9.0  # per frame reported without a hand
+    smooth_enter_cost: float = 6.0  # to start or end a stretch without a hand
+    smooth_topology_cost: float = 2.0  # between an arm blob and a compact blob (the forearm appears or hides)
+    smooth_top_cost: float = 1.0  # per frame in which the hand end is above the root end (the arm comes from the top)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
     backfill_gate_px: float = 10.0  # the backward pass follows blobs within this distance
@@ -136,6 +144,8 @@ class ArmGeometry:
     half-widths of that end); equal to the centroid for a compact blob.
     ``on_border``: whether each end touches the image border (an arm entering
     the image has its root there).  ``length``: the blob's extent along the axis.
+    The hand's half-width at an end is the largest inscribed radius (distance
+    transform) near it: the forearm near the elbow may be as wide as the hand.
     """
 
     blob: Blob
@@ -145,6 +155,7 @@ class ArmGeometry:
     elongated: bool
     half_width: float
     length: float
+    end_radius: tuple[float, float] = (0.0, 0.0)  # largest inscribed radius near each end (the hand's half-width there)
 
 
 def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
@@ -153,15 +164,14 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
 
     ``labels`` and ``blob`` are in the coordinates of a region whose top-left
     pixel is ``offset`` in the full frame of shape ``image_shape`` (H, W).
-    The hand's half-width is the largest inscribed radius of the blob
-    (distance transform).
     """
     bx, by, w, h = blob.bbox
     ox, oy = offset
     inside = labels[by:by + h, bx:bx + w] == blob.label
     roi = np.zeros((h + 2, w + 2), np.uint8)
     roi[1:-1, 1:-1] = inside
-    r_max = float(cv2.distanceTransform(roi, cv2.DIST_L2, 3).max())
+    dt = cv2.distanceTransform(roi, cv2.DIST_L2, 3)[1:-1, 1:-1]
+    r_max = float(dt.max())
     ys, xs = np.nonzero(inside)
     pts = np.stack([xs + bx + ox, ys + by + oy], axis=1).astype(np.float64)
     c = pts.mean(axis=0)
@@ -169,18 +179,22 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
     cov = d.T @ d / len(pts)
     vals, vecs = np.linalg.eigh(cov)
     if vals[1] <= cfg.elongation_min**2 * max(vals[0], 1e-9):
-        return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0)
+        return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0, (r_max, r_max))
     axis = vecs[:, 1]
     s = d @ axis
-    extent = cfg.hand_length_radii * max(r_max, 1.0)
-    sel = [s >= s.max() - extent, s <= s.min() + extent]
+    # the hand's half-width at each end: the largest inscribed radius near that end (the forearm may be as wide)
+    dist = dt[ys, xs]
+    span = cfg.hand_length_radii * 1.5 * max(r_max, 1.0)
+    near = [s >= s.max() - span, s <= s.min() + span]
+    r_end = [max(float(dist[m].max()), 1.0) for m in near]
+    sel = [s >= s.max() - cfg.hand_length_radii * r_end[0], s <= s.min() + cfg.hand_length_radii * r_end[1]]
     ends = np.stack([pts[m].mean(axis=0) for m in sel])
     H, W = image_shape
     touches = (False, False)
     if bx + ox <= 0 or by + oy <= 0 or bx + ox + w >= W or by + oy + h >= H:  # only then look at the pixels
         border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
         touches = (bool(np.count_nonzero(border & sel[0])), bool(np.count_nonzero(border & sel[1])))
-    return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()))
+    return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()), (r_end[0], r_end[1]))
 
 
 def locate_hand(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
@@ -270,8 +284,7 @@ class HandTracker:
         self.anchor_n = 0
         self._swap_votes = 0
         self._swapped = False
-        self._end_motion = [0.0, 0.0]
-        self._last_ends: Optional[np.ndarray] = None
+        self._end_history: deque = deque(maxlen=self.cfg.spread_window)  # (hand end, root end) of recent frames
         self._palm_r = 0.0
         self._region: tuple[int, int, int, int] = (0, 0, self.width, self.height)  # x0, y0, x1, y1 of the last segmentation
         self._labels: Optional[np.ndarray] = None
@@ -280,6 +293,8 @@ class HandTracker:
         self._buffer: list[tuple[int, np.ndarray, np.ndarray]] = []  # (frame, BGR, scene gain) while searching
         self._pending: Optional[dict] = None  # a backward pass waiting for its delay
         self._revisions: dict[int, tuple[float, float]] = {}
+        #: per frame, the (hand, root, area) hypotheses of the blobs looked at, for :meth:`smoothed_track`
+        self.candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int]]] = {}
 
     # -- Kalman filter ----------------------------------------------------------
 
@@ -372,6 +387,23 @@ class HandTracker:
             self._run_backfill()
         self._buffer = []
 
+    def _log_candidates(self, frame: int, geoms: list[ArmGeometry]) -> None:
+        """Both hand/root assignments of each elongated blob, the centroid of each compact one."""
+        hyps: list[tuple[np.ndarray, Optional[np.ndarray], int]] = []
+        for g in geoms:
+            if not g.elongated:
+                hyps.append((g.centroid, None, g.blob.area))
+                continue
+            for i in (0, 1):
+                if g.on_border[1 - i] or not g.on_border[i]:  # an end on the image border is never the hand of an arm entering there
+                    hyps.append((g.ends[i], g.ends[1 - i], g.blob.area))
+        self.candidate_log[frame] = hyps
+
+    def smoothed_track(self, frame_count: Optional[int] = None) -> np.ndarray:
+        """(T, 2) hand positions chosen jointly over the whole clip (:func:`smooth_hand_track`); NaN where none."""
+        n = self.frame + 1 if frame_count is None else int(frame_count)
+        return smooth_hand_track(self.candidate_log, n, self.cfg)
+
     def pop_revisions(self) -> dict[int, tuple[float, float]]:
         """Hand positions found for earlier frames (that were reported without one) since the last call."""
         out, self._revisions = self._revisions, {}
@@ -392,8 +424,10 @@ class HandTracker:
         self._prev_grey = grey
         shape = (self.height, self.width)
         new: list[_Candidate] = []
+        log: list[ArmGeometry] = []
         for b in blobs:
             g = arm_geometry(labels, b, shape, self.cfg)
+            log.append(g)
             hint, motion = None, 0.0
             if changed is not None:
                 x0, y0, w, h = b.bbox
@@ -414,6 +448,7 @@ class HandTracker:
             c.half_width, c.bbox = g.half_width, b.bbox
             new.append(c)
         self.candidates = new
+        self._log_candidates(self.frame, log)
         ready = [c for c in new if c.hits >= self.cfg.confirm_frames and c.motion >= self.cfg.min_motion_fraction
                  and np.linalg.norm(c.xy - c.origin) >= self.cfg.min_motion_px]
         chosen = max(ready, key=lambda c: c.motion, default=None)
@@ -433,7 +468,7 @@ class HandTracker:
         self.coast = 0
         self.root = chosen.root
         self.anchor, self.anchor_n, self._swap_votes = None, 0, 0
-        self._last_ends = None
+        self._end_history = deque(maxlen=self.cfg.spread_window)
         status = TrackStatus.REFOUND if self._since_loss else TrackStatus.TRACKING
         self.status = status
         self._assigned = next((b for b in blobs if b.label == chosen.label), None)
@@ -478,8 +513,10 @@ class HandTracker:
             for use_scene in (True, False):
                 labels, blobs = self._segment(frame, (x0, y0, x1, y1), gain, use_scene)
                 best = None
-                for b in blobs:
-                    g = arm_geometry(labels, b, shape, self.cfg, (x0, y0))
+                geoms = [arm_geometry(labels, b, shape, self.cfg, (x0, y0)) for b in blobs]
+                if use_scene or not self.candidate_log.get(f):
+                    self._log_candidates(f, geoms)
+                for g in geoms:
                     i = self._continuing_end(g, xy, root)
                     d = float(np.linalg.norm(g.ends[i] - xy))
                     if d <= self.cfg.backfill_gate_px and (best is None or d < best[0]):
@@ -526,11 +563,13 @@ class HandTracker:
         shape = (self.height, self.width)
         reach = self.cfg.max_gate_px
         best = None
+        log: list[ArmGeometry] = []
         for b in blobs:
             bx, by, bw, bh = b.bbox
             if not (bx + ox - reach <= pred[0] <= bx + ox + bw + reach and by + oy - reach <= pred[1] <= by + oy + bh + reach):
                 continue
             g = arm_geometry(labels, b, shape, self.cfg, (ox, oy))
+            log.append(g)
             i = self._continuing_end(g, pred, pred_root)
             r = g.ends[i] - pred
             d2 = float(r @ S_inv @ r)
@@ -544,6 +583,7 @@ class HandTracker:
         if best is not None and not final and self._touches_region_edge(best[1].blob, region):
             kf.x, kf.P = x_prior, P_prior  # redo on the full frame
             return None
+        self._log_candidates(self.frame, log)
         if best is not None:
             _, g, i = best
             i = self._check_end_swap(g, i)
@@ -566,7 +606,7 @@ class HandTracker:
             self._assigned = g.blob
             bx, by, bw, bh = g.blob.bbox
             self._arm_box = (bx + ox, by + oy, bx + ox + bw, by + oy + bh)
-            self._palm_r = g.half_width
+            self._palm_r = g.end_radius[i]
             self.track_area = 0.8 * self.track_area + 0.2 * g.blob.area
             return HandObservation(self.frame, self.status, (float(kf.x[0]), float(kf.x[1])), True, g.blob.area, gate_px)
         self.coast += 1
@@ -587,46 +627,46 @@ class HandTracker:
     def _check_end_swap(self, g: ArmGeometry, i: int) -> int:
         """Keep the track on the arm's hand end; returns the (possibly swapped) hand-end index.
 
-        A swap needs ``end_swap_frames`` consecutive votes.  Once the root
-        anchor is trusted it decides (the hand end is the one farther from
-        where the arm comes from); before that, with ``end_swap_by_motion``,
-        the ends' motion does (the hand moves more than the elbow end; both
-        ends' motion is summed with exponential forgetting).  Motion is off by
-        default: a hand hidden behind an object leaves the visible end still
-        while the elbow moves.
+        Two cues.  Long-term: over the last ``spread_window`` frames the
+        elbow end of the arm stays near the body while the hand roams, so when
+        the end being tracked as the root has spread (mean distance from its
+        mean) more than ``spread_ratio`` times the tracked hand end's, the
+        assignment is the wrong way round and is swapped at once, whatever
+        the acquisition chose; the root anchor is then the old hand end's
+        mean.  Short-term: once the anchor is trusted, ``end_swap_frames``
+        consecutive frames in which the tracked end is nearer the anchor than
+        the other end (by ``anchor_margin`` of the arm's length) swap it back
+        after a merge or split of the blob flipped the ends.
         """
         self._swapped = False
         if not g.elongated or g.on_border[0] != g.on_border[1]:
-            self._last_ends = None
             self._swap_votes = 0
             return i
         hand, other = g.ends[i], g.ends[1 - i]
-        vote = False
-        anchored = self.anchor is not None and self.anchor_n >= self.cfg.anchor_min_frames
-        if anchored:
-            margin = self.cfg.anchor_margin * g.length
-            # the tracked end is nearer where the arm comes from than the other end: it is the elbow end
-            vote = float(np.linalg.norm(hand - self.anchor)) + margin < float(np.linalg.norm(other - self.anchor))
-        if self._last_ends is not None and not anchored and self.cfg.end_swap_by_motion:
-            a = self.cfg.end_motion_decay
-            self._end_motion[0] = a * self._end_motion[0] + float(np.linalg.norm(hand - self._last_ends[0]))
-            self._end_motion[1] = a * self._end_motion[1] + float(np.linalg.norm(other - self._last_ends[1]))
-            if self._end_motion[1] > self.cfg.end_swap_ratio * self._end_motion[0] + self.cfg.end_swap_px:
-                vote = True
-        else:
-            self._end_motion = [0.0, 0.0]
-        self._last_ends = np.stack([hand, other])
-        self._swap_votes = self._swap_votes + 1 if vote else 0
-        if self._swap_votes < self.cfg.end_swap_frames:
+        self._end_history.append((hand.copy(), other.copy()))
+        swap = False
+        if len(self._end_history) >= self.cfg.spread_min_frames:
+            h = np.array([a for a, _ in self._end_history])
+            o = np.array([b for _, b in self._end_history])
+            spread_h = float(np.linalg.norm(h - h.mean(axis=0), axis=1).mean())
+            spread_o = float(np.linalg.norm(o - o.mean(axis=0), axis=1).mean())
+            if spread_o > self.cfg.spread_ratio * spread_h + self.cfg.spread_px:
+                swap = True
+                self.anchor, self.anchor_n = h.mean(axis=0), self.cfg.anchor_min_frames
+        if not swap:
+            anchored = self.anchor is not None and self.anchor_n >= self.cfg.anchor_min_frames
+            vote = False
+            if anchored:
+                margin = self.cfg.anchor_margin * g.length
+                # the tracked end is nearer where the arm comes from than the other end: it is the elbow end
+                vote = float(np.linalg.norm(hand - self.anchor)) + margin < float(np.linalg.norm(other - self.anchor))
+            self._swap_votes = self._swap_votes + 1 if vote else 0
+            swap = self._swap_votes >= self.cfg.end_swap_frames
+        if not swap:
             return i
         self._swap_votes = 0
         self._swapped = True
-        self._last_ends = self._last_ends[::-1].copy()
-        self._end_motion.reverse()
-        if self.anchor is not None and np.linalg.norm(hand - self.anchor) < np.linalg.norm(other - self.anchor):
-            pass  # the anchor agrees with the swap
-        else:
-            self.anchor, self.anchor_n = None, 0  # the anchor was learnt on the wrong end
+        self._end_history = deque(((b, a) for a, b in self._end_history), maxlen=self.cfg.spread_window)
         return 1 - i
 
     def _update_still_age(self, frame_bgr: np.ndarray) -> None:
@@ -705,27 +745,114 @@ class HandTracker:
             self.skin.adapt_background(frame_bgr, self.hand_mask(dilate=9), stride=4)
 
 
-def scene_sample_frames(frame_count: int, samples: int = 25) -> list[int]:
-    """Evenly spaced frame indices from which :func:`core.vision.skin.median_scene` learns a video's static scene."""
+def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int]]], frame_count: int,
+                      cfg: Optional[HandTrackerConfig] = None) -> np.ndarray:
+    """The hand through a whole clip, chosen jointly over all frames (offline): Viterbi over the hypotheses.
+
+    Each frame offers the hypotheses the tracker logged (both hand/root
+    assignments of every arm blob it looked at, the centroid of every compact
+    blob) and a "no hand" state.  The path minimises the summed cost
+
+    - motion: ``(|hand_t - hand_t-1| / smooth_hand_px)^2 + (|root_t - root_t-1| / smooth_root_px)^2``
+      (infinite beyond ``smooth_max_jump_px``), ``smooth_topology_cost`` when
+      only one of the two has a root;
+    - ``smooth_top_cost`` per frame whose hand end lies above its root end
+      (with ``root_from_top``: the person is behind the table, the arm comes
+      from above);
+    - ``smooth_none_cost`` per frame without a hand, ``smooth_enter_cost`` to
+      leave or re-enter that state.
+
+    Swapping hand and root costs two jumps of the arm's length, so a path
+    keeps one assignment along a stretch of frames and the weak per-frame
+    prior decides it for the whole stretch -- the causal tracker has to decide
+    it at once.  Returns (T, 2) positions, NaN where the path has no hand.
+    """
+    cfg = cfg or HandTrackerConfig()
+    out = np.full((frame_count, 2), np.nan)
+    inf = 1e18
+    costs = np.zeros(1)  # state 0: no hand
+    hands = np.zeros((0, 2))
+    roots = np.zeros((0, 2))
+    has_root = np.zeros(0, bool)
+    back: list[np.ndarray] = []
+    frames_hyps: list[list] = []
+    for t in range(frame_count):
+        hyps = candidate_log.get(t, [])
+        frames_hyps.append(hyps)
+        h = np.array([c[0] for c in hyps], float).reshape(-1, 2)
+        r = np.array([c[1] if c[1] is not None else c[0] for c in hyps], float).reshape(-1, 2)
+        hr = np.array([c[1] is not None for c in hyps], bool)
+        unary = np.zeros(len(hyps))
+        if cfg.root_from_top and len(hyps):
+            arm = np.linalg.norm(h - r, axis=1)
+            unary += cfg.smooth_top_cost * (hr & (h[:, 1] < r[:, 1] - 0.2 * arm))
+        new = np.empty(len(hyps) + 1)
+        ptr = np.zeros(len(hyps) + 1, int)
+        # no hand now: stay, or leave a hypothesis
+        stay = costs[0] + cfg.smooth_none_cost
+        leave = costs[1:] + cfg.smooth_enter_cost + cfg.smooth_none_cost if len(costs) > 1 else np.zeros(0)
+        if len(leave) and leave.min() < stay:
+            new[0], ptr[0] = leave.min(), 1 + int(np.argmin(leave))
+        else:
+            new[0], ptr[0] = stay, 0
+        if len(hyps):
+            trans = np.full((len(costs), len(hyps)), inf)
+            trans[0] = costs[0] + cfg.smooth_enter_cost
+            if len(hands):
+                dh = np.linalg.norm(hands[:, None, :] - h[None, :, :], axis=2)
+                dr = np.linalg.norm(roots[:, None, :] - r[None, :, :], axis=2)
+                both = has_root[:, None] & hr[None, :]
+                one = has_root[:, None] != hr[None, :]
+                move = (dh / cfg.smooth_hand_px) ** 2 + np.where(both, (dr / cfg.smooth_root_px) ** 2, 0.0) \
+                    + np.where(one, cfg.smooth_topology_cost, 0.0)
+                move[dh > cfg.smooth_max_jump_px] = inf
+                trans[1:] = costs[1:, None] + move
+            ptr[1:] = np.argmin(trans, axis=0)
+            new[1:] = trans[ptr[1:], np.arange(len(hyps))] + unary
+        back.append(ptr)
+        costs, hands, roots, has_root = new, h, r, hr
+    state = int(np.argmin(costs))
+    for t in range(frame_count - 1, -1, -1):
+        if state > 0:
+            out[t] = frames_hyps[t][state - 1][0]
+        state = int(back[t][state])
+    return out
+
+
+def scene_sample_frames(frame_count: int, samples: int = 25, span: int = 90) -> list[int]:
+    """Frame indices from which :func:`core.vision.skin.median_scene` learns the scene a video starts with.
+
+    Evenly spaced over the first ``span`` frames (6 s at 15 fps): long enough
+    that a hand resting at the start and then moving is at a pixel in a
+    minority of them, short enough that objects still stand where they stood
+    at the start (the scene model follows later changes itself).
+    """
     if frame_count <= 0:
         return []
-    return sorted({int(round(x)) for x in np.linspace(0, frame_count - 1, min(samples, frame_count))})
+    last = min(frame_count, max(span, samples)) - 1
+    return sorted({int(round(x)) for x in np.linspace(0, last, min(samples, last + 1))})
 
 
 def track_hand(frames: Iterable[np.ndarray], width: int, height: int, config: Optional[HandTrackerConfig] = None) -> list[HandObservation]:
     """Track the hand through a whole clip of BGR frames, offline.
 
     The static scene is learnt first from the clip itself (median of
-    :func:`scene_sample_frames`), so a hand that rests still is foreground from
-    the first frame; frames searched before an acquisition get the backward
-    pass's positions (their ``status`` stays as reported, ``measured`` False).
+    :func:`scene_sample_frames`), so a hand that rests still is foreground
+    from the first frame; frames searched before an acquisition get the
+    backward pass's positions; finally every position is the one
+    :func:`smooth_hand_track` chooses jointly over the clip where it chooses
+    one (``status`` and ``measured`` stay as the causal tracker reported).
     """
     clip = list(frames)
-    scene = median_scene([clip[i] for i in scene_sample_frames(len(clip))]) if clip else None
+    scene = median_scene([clip[i] for i in scene_sample_frames(len(clip))], AdaptiveSkinModel()) if clip else None
     tracker = HandTracker(width, height, config, scene=scene)
     out = [tracker.step(f) for f in clip]
     tracker.finish()
     for f, xy in tracker.pop_revisions().items():
         if 0 <= f < len(out) and out[f].xy is None:
             out[f] = HandObservation(f, out[f].status, xy, False)
+    joint = tracker.smoothed_track(len(out))
+    for f, o in enumerate(out):
+        if np.all(np.isfinite(joint[f])):
+            out[f] = HandObservation(f, o.status, (float(joint[f, 0]), float(joint[f, 1])), o.measured, o.blob_area, o.gate_px)
     return out

@@ -31,7 +31,7 @@ from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
 from .objects import ObjectPresenceTracker, SiftObjectRecognizer, load_templates
-from .skin import median_scene
+from .skin import AdaptiveSkinModel, median_scene
 
 TEMPLATES_DIR = "templates"
 #: frames between SIFT runs on the static scene (objects stand still while not held; ~1 s at 15 fps)
@@ -105,7 +105,7 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
     for cam in pkg.meta.cameras:
         src = sources[cam.id]
         # the static scene behind the hand, learnt from frames spread over the whole video
-        scene = median_scene([_read_frame(src, cam.id, f) for f in scene_sample_frames(T)]) if T > 0 else None
+        scene = median_scene([_read_frame(src, cam.id, f) for f in scene_sample_frames(T)], AdaptiveSkinModel()) if T > 0 else None
         tracker = HandTracker(cam.width, cam.height, config, scene=scene)
         # SIFT on the static scene every OBJECT_SIFT_EVERY frames; presence in between by patch comparison
         presence = ObjectPresenceTracker(cam.id, recognizer, sift_every=OBJECT_SIFT_EVERY) if recognizer is not None else None
@@ -123,7 +123,8 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         for f, p in tracker.pop_revisions().items():
             if 0 <= f < T and not np.isfinite(xy[f, 0]):
                 xy[f] = p  # found by the backward pass through the frames searched before an acquisition
-        hand_xy[cam.id] = xy
+        joint = tracker.smoothed_track(T)  # offline: the hand chosen jointly over the whole video
+        hand_xy[cam.id] = np.where(np.isfinite(joint), joint, xy)
         if presence is not None:
             rows.extend(presence.rows())
     objects = ObjectTable.from_rows(rows) if recognizer is not None else None

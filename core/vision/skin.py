@@ -270,23 +270,41 @@ def find_blobs(mask: np.ndarray, min_area: int) -> tuple[np.ndarray, list[Blob]]
     return labels, blobs
 
 
-def median_scene(frames: list[np.ndarray]) -> np.ndarray:
-    """The static scene behind a video: per-pixel temporal median of sample frames, each brought to the
-    first sample's lighting by its per-channel gain (median ratio), so the median is not dragged by a
-    brightness change.  Whatever moves (the hand) is at a pixel in a minority of the samples and drops out."""
+def median_scene(frames: list[np.ndarray], skin: "AdaptiveSkinModel | None" = None, min_share: float = 0.2) -> np.ndarray:
+    """The static scene behind a video: per-pixel temporal median of sample frames.
+
+    Each sample is first brought to the first sample's lighting by its
+    per-channel gain (median ratio), so the median is not dragged by a
+    brightness change.  Whatever moves (the hand) is at a pixel in a minority
+    of the samples and drops out.  With ``skin``, a pixel that is not
+    skin-coloured in at least ``min_share`` of the samples takes the median of
+    those samples only: the forearm passes over the same table pixels near
+    the body again and again, and must not become scene there.
+    """
     if not frames:
         raise ValueError("median_scene needs at least one frame")
+    if not 0 < min_share <= 1:
+        raise ValueError(f"min_share must be in (0, 1], got {min_share}")
     ref = frames[0].astype(np.float32)
     s = 8
     ref_grid = ref[s // 2::s, s // 2::s].reshape(-1, 3)
     ok = ref_grid.min(axis=1) > 20.0
-    stack = []
-    for fr in frames:
+    stack = np.empty((len(frames),) + frames[0].shape, np.float32)
+    for k, fr in enumerate(frames):
         f = fr.astype(np.float32)
         grid = f[s // 2::s, s // 2::s].reshape(-1, 3)
         gain = np.median(grid[ok] / ref_grid[ok], axis=0) if ok.sum() >= 30 else np.ones(3)
-        stack.append(f / gain.astype(np.float32))
-    return np.median(np.stack(stack), axis=0).astype(np.float32)
+        stack[k] = f / gain.astype(np.float32)
+    scene = np.median(stack, axis=0)
+    if skin is not None:
+        is_skin = np.stack([skin.mask(fr) > 0 for fr in frames])
+        free = ~is_skin
+        use = free.mean(axis=0) >= min_share
+        if use.any():
+            vals = stack[:, use]  # (n, k, 3)
+            vals[~free[:, use]] = np.nan
+            scene[use] = np.nanmedian(vals, axis=0)
+    return scene.astype(np.float32)
 
 
 @dataclass
