@@ -3,10 +3,13 @@
     python bench/bench_vision.py [--frames 300] [--limb-frames 60]
 
 1. Hand detection + tracking (core.vision.hand_tracker) per camera frame at
-   320x240, on one core, over frames already decoded into memory; beside it
-   the baseline of MJPG decoding the same frames (what reading the video
-   costs) and the bare skin mask (lookup table + morphology + connected
-   components) the tracker is built on.  Target: >= 1,000 frames/s.
+   320x240, on one core, over frames already decoded into memory: the causal
+   tracker (HandTracker.step), its backward pass and the joint path over the
+   clip (smoothed_track), as the pipeline runs them; once per video the
+   static scene is learnt (median_scene), reported separately and amortised.
+   Beside it the baseline of MJPG decoding the same frames (what reading the
+   video costs) and the bare full-frame skin mask (lookup table + morphology
+   + connected components).  Target: >= 1,000 frames/s.
 2. SIFT object recognition per frame (for reference; no target).
 3. 3D limb pose fitting (core.vision.limb3d), both hypotheses, three
    640x480 views per frame, frames in memory; beside it the decoding of the
@@ -74,6 +77,7 @@ def bench_hand(frames_n: int) -> None:
         for fr in frames:
             tracker.step(fr)
         tracker.finish()
+        tracker.smoothed_track(n)
         dt = time.perf_counter() - t0
         best = dt if best is None else min(best, dt)
 
@@ -88,7 +92,8 @@ def bench_hand(frames_n: int) -> None:
     print(f"  baseline  MJPG-quality JPEG decode      {_rate(n, t_decode):8.0f} frames/s")
     print(f"  baseline  skin mask + morphology + CC   {_rate(n, t_mask):8.0f} frames/s")
     print(f"  once      static scene (median of {len(scene_sample_frames(n))} frames) {1000 * t_scene:8.1f} ms per video")
-    print(f"  measured  HandTracker.step (best of 3)  {_rate(n, best):8.0f} frames/s   target >= 1000")
+    print(f"  measured  step + backward pass + joint path (best of 3) {_rate(n, best):8.0f} frames/s   target >= 1000")
+    print(f"  measured  the same with the scene learning of this video {_rate(n, best + t_scene):8.0f} frames/s")
     print(f"  reference SIFT objects (5 templates)    {_rate(k, t_sift):8.1f} frames/s")
 
 

@@ -117,6 +117,7 @@ class HandTrackerConfig:
     smooth_enter_cost: float = 6.0  # to start or end a stretch without a hand
     smooth_topology_cost: float = 2.0  # between an arm blob and a compact blob (the forearm appears or hides)
     smooth_top_cost: float = 1.0  # per frame in which the hand end is above the root end (the arm comes from the top)
+    smooth_fill_frames: int = 10  # gaps of the joint path up to this long are interpolated (a hand hidden behind what it holds)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
     backfill_gate_px: float = 10.0  # the backward pass follows blobs within this distance
@@ -762,6 +763,9 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[n
     - ``smooth_none_cost`` per frame without a hand, ``smooth_enter_cost`` to
       leave or re-enter that state.
 
+    Gaps of at most ``smooth_fill_frames`` between stretches with a hand are
+    filled by linear interpolation.
+
     Swapping hand and root costs two jumps of the arm's length, so a path
     keeps one assignment along a stretch of frames and the weak per-frame
     prior decides it for the whole stretch -- the causal tracker has to decide
@@ -816,6 +820,12 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[n
         if state > 0:
             out[t] = frames_hyps[t][state - 1][0]
         state = int(back[t][state])
+    # short gaps between stretches with a hand: linear interpolation
+    known = np.nonzero(np.isfinite(out[:, 0]))[0]
+    for a, b in zip(known[:-1], known[1:]):
+        if 1 < b - a <= cfg.smooth_fill_frames + 1:
+            w = ((np.arange(a + 1, b) - a) / (b - a))[:, None]
+            out[a + 1:b] = out[a] + w * (out[b] - out[a])
     return out
 
 

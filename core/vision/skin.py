@@ -295,16 +295,18 @@ def median_scene(frames: list[np.ndarray], skin: "AdaptiveSkinModel | None" = No
         grid = f[s // 2::s, s // 2::s].reshape(-1, 3)
         gain = np.median(grid[ok] / ref_grid[ok], axis=0) if ok.sum() >= 30 else np.ones(3)
         stack[k] = f / gain.astype(np.float32)
-    scene = np.median(stack, axis=0)
     if skin is not None:
-        is_skin = np.stack([skin.mask(fr) > 0 for fr in frames])
-        free = ~is_skin
+        free = np.stack([skin.mask(fr) == 0 for fr in frames])  # (n, H, W)
+        # skin samples of pixels that are not skin often enough sort last and are not counted
         use = free.mean(axis=0) >= min_share
-        if use.any():
-            vals = stack[:, use]  # (n, k, 3)
-            vals[~free[:, use]] = np.nan
-            scene[use] = np.nanmedian(vals, axis=0)
-    return scene.astype(np.float32)
+        keep = free | ~use[None]
+        stack[~keep] = np.inf
+        count = keep.sum(axis=0)  # (H, W) samples counted per pixel
+        stack.sort(axis=0)
+        mid = ((count - 1) // 2)[None, :, :, None]
+        scene = np.take_along_axis(stack, np.broadcast_to(mid, (1,) + stack.shape[1:]), axis=0)[0]
+        return scene.astype(np.float32)
+    return np.median(stack, axis=0).astype(np.float32)
 
 
 @dataclass
