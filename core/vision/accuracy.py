@@ -5,11 +5,15 @@
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
 
 ``hand``: renders the tabletop sequence (frames pass through JPEG at the
-videos' quality, as the MJPG files do), tracks the hand per camera and
-reports, over the frames where the hand is visible (at least 10 pixels of
-the renderer's noise-free hand mask within 6 px of the true centre), the
-median and 90th-percentile error, the share of visible frames tracked
-within 8 px ("kept"), and the frames more than 20 px off (on another blob).
+videos' quality, as the MJPG files do), tracks the hand per camera as the
+pipeline does (static scene from the first frames, causal tracker, backward
+pass, joint path over the clip) and reports, over the frames where the hand
+is visible (at least 10 pixels of the renderer's noise-free hand mask within
+6 px of the true centre), the median and 90th-percentile error, the share
+of visible frames tracked within 8 px ("kept"), and the frames more than
+20 px off (on another blob); the same over the frames where it is *clearly*
+visible (at least 60 of the ~113 pixels within 6 px: not mostly hidden
+behind what it holds or stands behind).
 
 ``limb``: renders the workcell sequence's three views, tracks the limb from
 the coarse initialisation (or, with ``--from-truth``, from the true first
@@ -53,12 +57,14 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
         tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i][0] for i in scene_sample_frames(n)], AdaptiveSkinModel()))
         est = np.full((n, 2), np.nan)
         visible = np.zeros(n, bool)
+        clear = np.zeros(n, bool)
         for f, (frame, mask) in enumerate(clip):
             obs = tracker.step(frame)
             if obs.xy is not None:
                 est[f] = obs.xy
             u, v = truth[f]
-            visible[f] = bool(np.isfinite(u) and ((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum() >= 10)
+            seen = int(((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum()) if np.isfinite(u) else 0
+            visible[f], clear[f] = seen >= 10, seen >= 60
         tracker.finish()
         for f, xy in tracker.pop_revisions().items():
             if f < n and not np.isfinite(est[f, 0]):
@@ -69,9 +75,12 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
         err = np.hypot(*(est - truth[:n]).T)
         errs = err[visible & np.isfinite(err)]
         n_vis = int(visible.sum())
+        errs_clear = err[clear & np.isfinite(err)]
         out[cam] = {"visible": n_vis, "median_px": float(np.median(errs)) if len(errs) else float("nan"),
                     "p90_px": float(np.percentile(errs, 90)) if len(errs) else float("nan"),
                     "kept": float((errs <= 8.0).sum()) / max(n_vis, 1), "far_frames": int((errs > 20.0).sum()),
+                    "clear": int(clear.sum()), "median_clear_px": float(np.median(errs_clear)) if len(errs_clear) else float("nan"),
+                    "kept_clear": float((errs_clear <= 8.0).sum()) / max(int(clear.sum()), 1),
                     "errors": err, "visible_mask": visible}
     return out
 
@@ -211,7 +220,8 @@ def main(argv=None) -> int:
         res = hand_accuracy(a.person, a.task, a.repetition, a.seed, a.frames)
         for cam, r in res.items():
             print(f"{cam}: visible {r['visible']}  median {r['median_px']:.2f} px  p90 {r['p90_px']:.2f} px  "
-                  f"kept {100 * r['kept']:.1f} %  >20 px {r['far_frames']}")
+                  f"kept {100 * r['kept']:.1f} %  >20 px {r['far_frames']}  |  clearly visible {r['clear']}: "
+                  f"median {r['median_clear_px']:.2f} px  kept {100 * r['kept_clear']:.1f} %")
         print(f"mean over cameras: median {np.mean([r['median_px'] for r in res.values()]):.2f} px, "
               f"kept {100 * np.mean([r['kept'] for r in res.values()]):.1f} %")
     elif a.what == "objects":

@@ -746,55 +746,26 @@ class HandTracker:
             self.skin.adapt_background(frame_bgr, self.hand_mask(dilate=9), stride=4)
 
 
-def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int]]], frame_count: int,
-                      cfg: Optional[HandTrackerConfig] = None) -> np.ndarray:
-    """The hand through a whole clip, chosen jointly over all frames (offline): Viterbi over the hypotheses.
-
-    Each frame offers the hypotheses the tracker logged (both hand/root
-    assignments of every arm blob it looked at, the centroid of every compact
-    blob) and a "no hand" state.  The path minimises the summed cost
-
-    - motion: ``(|hand_t - hand_t-1| / smooth_hand_px)^2 + (|root_t - root_t-1| / smooth_root_px)^2``
-      (infinite beyond ``smooth_max_jump_px``), ``smooth_topology_cost`` when
-      only one of the two has a root;
-    - ``smooth_top_cost`` per frame whose hand end lies above its root end
-      (with ``root_from_top``: the person is behind the table, the arm comes
-      from above);
-    - ``smooth_none_cost`` per frame without a hand, ``smooth_enter_cost`` to
-      leave or re-enter that state.
-
-    Gaps of at most ``smooth_fill_frames`` between stretches with a hand are
-    filled by linear interpolation.
-
-    Swapping hand and root costs two jumps of the arm's length, so a path
-    keeps one assignment along a stretch of frames and the weak per-frame
-    prior decides it for the whole stretch -- the causal tracker has to decide
-    it at once.  Returns (T, 2) positions, NaN where the path has no hand.
-    """
-    cfg = cfg or HandTrackerConfig()
-    out = np.full((frame_count, 2), np.nan)
+def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
+    """Best state per frame (0: no hand, k: hypothesis k-1) under the costs of :func:`smooth_hand_track`."""
     inf = 1e18
-    costs = np.zeros(1)  # state 0: no hand
+    costs = np.zeros(1)
     hands = np.zeros((0, 2))
     roots = np.zeros((0, 2))
     has_root = np.zeros(0, bool)
     back: list[np.ndarray] = []
-    frames_hyps: list[list] = []
-    for t in range(frame_count):
-        hyps = candidate_log.get(t, [])
-        frames_hyps.append(hyps)
+    for hyps in frames_hyps:
         h = np.array([c[0] for c in hyps], float).reshape(-1, 2)
         r = np.array([c[1] if c[1] is not None else c[0] for c in hyps], float).reshape(-1, 2)
         hr = np.array([c[1] is not None for c in hyps], bool)
         unary = np.zeros(len(hyps))
-        if cfg.root_from_top and len(hyps):
+        if len(hyps) and cfg.root_from_top:
             arm = np.linalg.norm(h - r, axis=1)
             unary += cfg.smooth_top_cost * (hr & (h[:, 1] < r[:, 1] - 0.2 * arm))
         new = np.empty(len(hyps) + 1)
         ptr = np.zeros(len(hyps) + 1, int)
-        # no hand now: stay, or leave a hypothesis
         stay = costs[0] + cfg.smooth_none_cost
-        leave = costs[1:] + cfg.smooth_enter_cost + cfg.smooth_none_cost if len(costs) > 1 else np.zeros(0)
+        leave = costs[1:] + cfg.smooth_enter_cost + cfg.smooth_none_cost
         if len(leave) and leave.min() < stay:
             new[0], ptr[0] = leave.min(), 1 + int(np.argmin(leave))
         else:
@@ -815,11 +786,47 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[n
             new[1:] = trans[ptr[1:], np.arange(len(hyps))] + unary
         back.append(ptr)
         costs, hands, roots, has_root = new, h, r, hr
+    states = [0] * len(frames_hyps)
     state = int(np.argmin(costs))
-    for t in range(frame_count - 1, -1, -1):
-        if state > 0:
-            out[t] = frames_hyps[t][state - 1][0]
+    for t in range(len(frames_hyps) - 1, -1, -1):
+        states[t] = state
         state = int(back[t][state])
+    return states
+
+
+def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int]]], frame_count: int,
+                      cfg: Optional[HandTrackerConfig] = None) -> np.ndarray:
+    """The hand through a whole clip, chosen jointly over all frames (offline): Viterbi over the hypotheses.
+
+    Each frame offers the hypotheses the tracker logged (both hand/root
+    assignments of every arm blob it looked at, the centroid of every compact
+    blob) and a "no hand" state.  The path minimises the summed cost
+
+    - motion: ``(|hand_t - hand_t-1| / smooth_hand_px)^2 + (|root_t - root_t-1| / smooth_root_px)^2``
+      (infinite beyond ``smooth_max_jump_px``), ``smooth_topology_cost`` when
+      only one of the two has a root;
+    - ``smooth_top_cost`` per frame whose hand end lies above its root end
+      (with ``root_from_top``: the person is behind the table, the arm comes
+      from above; a fixed anchor point "where the arm comes from", the median
+      root of the path, was tried and is worse: in some views the hand works
+      where the elbow usually is);
+    - ``smooth_none_cost`` per frame without a hand, ``smooth_enter_cost`` to
+      leave or re-enter that state.
+
+    Swapping hand and root costs two jumps of the arm's length, so a path
+    keeps one assignment along a stretch of frames and the weak per-frame
+    prior decides it for the whole stretch -- the causal tracker has to decide
+    it at once.  Gaps of at most ``smooth_fill_frames`` between stretches with
+    a hand are filled by linear interpolation.  Returns (T, 2) positions, NaN
+    where the path has no hand.
+    """
+    cfg = cfg or HandTrackerConfig()
+    frames_hyps = [candidate_log.get(t, []) for t in range(frame_count)]
+    states = _viterbi_hands(frames_hyps, cfg)
+    out = np.full((frame_count, 2), np.nan)
+    for t, k in enumerate(states):
+        if k > 0:
+            out[t] = frames_hyps[t][k - 1][0]
     # short gaps between stretches with a hand: linear interpolation
     known = np.nonzero(np.isfinite(out[:, 0]))[0]
     for a, b in zip(known[:-1], known[1:]):
