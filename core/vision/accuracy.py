@@ -1,6 +1,7 @@
 """Accuracy of the vision front end against the simulators' noise-free truth.
 
     python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4]
+    python -m core.vision.accuracy hand-pool PERSON:TASK:REPETITION... [--seed 4]
     python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
 
@@ -202,6 +203,9 @@ def main(argv=None) -> int:
     h.add_argument("repetition", type=int)
     h.add_argument("--seed", type=int, default=4)
     h.add_argument("--frames", type=int, default=10**9)
+    hp = sub.add_parser("hand-pool", help="hand figures pooled over several sequences, given as PERSON:TASK:REPETITION")
+    hp.add_argument("specs", nargs="+")
+    hp.add_argument("--seed", type=int, default=4)
     o = sub.add_parser("objects")
     o.add_argument("person")
     o.add_argument("task")
@@ -224,6 +228,22 @@ def main(argv=None) -> int:
                   f"median {r['median_clear_px']:.2f} px  kept {100 * r['kept_clear']:.1f} %")
         print(f"mean over cameras: median {np.mean([r['median_px'] for r in res.values()]):.2f} px, "
               f"kept {100 * np.mean([r['kept'] for r in res.values()]):.1f} %")
+    elif a.what == "hand-pool":
+        errs = []
+        for spec in a.specs:
+            try:
+                person, task, rep = spec.split(":")
+                rep = int(rep)
+            except ValueError:
+                ap.error(f"hand-pool: {spec!r} is not PERSON:TASK:REPETITION")
+            for cam, r in hand_accuracy(person, task, rep, a.seed).items():
+                e = r["errors"][r["visible_mask"]]
+                errs.append(np.where(np.isfinite(e), e, np.inf))
+                print(f"{spec} {cam}: median {r['median_px']:.2f} px  kept {100 * r['kept']:.1f} %", flush=True)
+        e = np.concatenate(errs)
+        print(f"pooled over {len(e)} visible frames: median {np.median(e):.2f} px  within 3 px {100 * np.mean(e <= 3):.1f} %  "
+              f"kept {100 * np.mean(e <= 8):.1f} %  > 20 px {100 * np.mean(np.isfinite(e) & (e > 20)):.1f} %  "
+              f"untracked {100 * np.mean(~np.isfinite(e)):.1f} %")
     elif a.what == "objects":
         res = object_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, a.sift_every)
         for cam, r in res.items():

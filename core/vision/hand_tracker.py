@@ -836,7 +836,7 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[n
     return out
 
 
-def scene_sample_frames(frame_count: int, samples: int = 25, span: int = 90) -> list[int]:
+def scene_sample_frames(frame_count: int, samples: int = 15, span: int = 90) -> list[int]:
     """Frame indices from which :func:`core.vision.skin.median_scene` learns the scene a video starts with.
 
     Evenly spaced over the first ``span`` frames (6 s at 15 fps): long enough
