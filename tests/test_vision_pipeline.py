@@ -20,7 +20,7 @@ from core.vision.pipeline import detect_observations, detect_package, open_camer
 
 N_TABLETOP = 75
 #: share of the visible frames of the clip tracked within 8 px, measured (docs/results/vision.md)
-KEPT_MEASURED = 0.83
+KEPT_MEASURED = 0.85
 
 
 def _short_tabletop(root: Path, n: int = N_TABLETOP):
@@ -136,9 +136,9 @@ def test_tabletop_detection_from_video(detected_tabletop):
     median, tracked, visible, kept = _hand_figures(pkg, sim, masks)
     assert visible > 200
     # measured on this clip (docs/results/vision.md): a position in 99.7 % of the visible frames (the
-    # resting hand of the first frames included), median 3.55 px, within 8 px in 83 % of them
+    # resting hand of the first frames included), median 3.46 px, within 8 px in 85 % of them
     assert tracked >= 0.98
-    assert median < 3.7
+    assert median < 3.6
     assert kept >= KEPT_MEASURED - 0.02
 
 
