@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import cv2
 import numpy as np
 import pytest
@@ -132,7 +134,7 @@ def test_coarse_initialisation_finds_the_limb(clip):
 def test_track_limb_meets_target(clip):
     """Full pipeline from the coarse initialisation: wrist <= 2 cm, elbow <= 3 cm RMSE (Hahn et al. targets)."""
     sim, truth, frames, evidence, cfg = clip
-    est = L.track_limb(lambda f: frames[f], sim.cameras, N, config=cfg, evidence=evidence)
+    est = L.track_limb(lambda f: frames[f], sim.cameras, N, config=cfg, evidence=copy.copy(evidence))  # it learns the colour
     rmse, worst = _rmse_cm(est, truth)
     assert rmse[1] <= 2.0 and rmse[0] <= 3.0
     assert worst[1] < 5.0
@@ -151,3 +153,15 @@ def test_lost_track_is_re_detected(clip):
 def test_bad_frame_count_is_refused():
     with pytest.raises(ValueError, match="n_frames"):
         L.track_limb(lambda f: [], [], 0)
+
+
+def test_track_starts_where_the_limb_is_first_found(clip):
+    """No limb in the first 5 frames (the views show only the learnt background): the track starts at
+    frame 5, meets the targets from there, and the frames before are filled by tracking backwards."""
+    sim, truth, frames, evidence, cfg = clip
+    empty = [np.clip(b, 0, 255).astype(np.uint8) for b in evidence.backgrounds]
+    source = lambda f: empty if f < 5 else frames[f]  # noqa: E731
+    est = L.track_limb(source, sim.cameras, 24, config=cfg, evidence=copy.copy(evidence))
+    assert np.all(np.isfinite(est))
+    rmse, _ = _rmse_cm(est[5:], truth[5:24])
+    assert rmse[1] <= 2.0 and rmse[0] <= 3.0

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Callable, Optional, Sequence
 
@@ -113,17 +114,24 @@ class LimbFitConfig:
     reseed_distance_m: float = 0.06
     lost_score: float = 0.35  # region separation below which the winner is taken as lost ...
     lost_frames: int = 3  # ... for this many frames in a row: re-detect
+    lost_ratio: float = 0.85  # ... or below this share of its typical separation over the last frames
+    typical_frames: int = 60
+    redetect_every: int = 4  # frames between two re-detections (each looks at the whole images)
+    redetect_margin: float = 0.03  # separation a re-detection must gain over the winner to replace it
     hand_search_deg: tuple[float, ...] = (30.0, 60.0, 90.0)  # hand-direction candidates tried every frame
     hand_search_margin: float = 0.02  # region-separation gain a candidate needs to replace the fit
     axial_search_m: tuple[float, ...] = (-0.04, 0.0, 0.04)  # chain shifts along the forearm tried with the prediction
     max_jump_m: float = 0.15  # a fit moving a joint farther than this in one frame has diverged
     init_frames: int = 4  # frames whose fits fix the model's lengths at initialisation
+    init_search_frames: int = 300  # the coarse initialisation is tried on frames 0, step, 2 step, ... below this
+    init_search_step: int = 5
+    init_min_score: float = 0.7  # region separation the chosen candidate's fit needs to start the track
     init_length_sigma_m: float = 0.006  # soft length constraint while fitting the initial variants
     # the forearm length keeps being measured while tracking: a sleeve hides the elbow in some poses
     # only, so a frame's measure is mostly a lower bound and the model takes an upper quantile
     length_frames: int = 10**9
     length_every: int = 3
-    length_quantile: float = 90.0
+    length_quantile: float = 50.0
     length_min_samples: int = 8
 
 
@@ -828,6 +836,8 @@ class LimbTracker:
         self.last_score = 0.0
         self.frame_index = 0
         self.forearm_samples: list[float] = []
+        self.recent_scores: deque = deque(maxlen=self.config.typical_frames)
+        self.last_redetection = -(10**9)
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
         """A fitted pose is kept only if it moved at most ``max_jump_m`` and kept its segment lengths."""
@@ -859,14 +869,22 @@ class LimbTracker:
         # winner takes all by the region energy; the normalised separation tells whether the winner is lost
         self.winner = int(np.argmax(self.fitter.energies(maps, poses)))
         win = self.hyps[self.winner]
-        self.low_frames = self.low_frames + 1 if win.score < cfg.lost_score else 0
-        if self.low_frames >= cfg.lost_frames:
+        # lost: the winner separates badly, absolutely or against its own recent record (a track that
+        # slid onto the head or the other arm still separates, but worse than the limb did)
+        typical = float(np.median(self.recent_scores)) if len(self.recent_scores) >= 10 else None
+        low = win.score < cfg.lost_score or (typical is not None and win.score < cfg.lost_ratio * typical)
+        self.low_frames = self.low_frames + 1 if low else 0
+        if not low:
+            self.recent_scores.append(win.score)
+        if self.low_frames >= cfg.lost_frames and self.frame_index - self.last_redetection >= cfg.redetect_every:
+            self.last_redetection = self.frame_index
             found = self._redetect(frames)
-            if found is not None and found[1] > win.score:
-                loser = self.hyps[1 - self.winner]
-                loser.pose, loser.velocity, loser.score, loser.behind = found[0], np.zeros((3, 3)), found[1], 0
-                self.winner = 1 - self.winner
-                win = loser
+            if found is not None and found[1] >= cfg.init_min_score and found[1] > win.score + cfg.redetect_margin:
+                # both hypotheses restart on the detection: the old ones sit on something else (the head,
+                # the other arm), where a bigger skin area could win the energy comparison
+                for hyp in self.hyps:
+                    hyp.pose, hyp.velocity, hyp.score, hyp.behind = found[0].copy(), np.zeros((3, 3)), found[1], 0
+                win = self.hyps[self.winner]
                 self.redetections += 1
             self.low_frames = 0
         for k, hyp in enumerate(self.hyps):
@@ -897,20 +915,16 @@ class LimbTracker:
     def _redetect(self, frames: Sequence[np.ndarray]) -> Optional[tuple[np.ndarray, float]]:
         """The limb found afresh from the whole images (as at initialisation) and fitted with the known lengths."""
         maps = self.evidence.frame(frames)
-        ends = limb_ends_from_maps(maps.prob, self.cameras)
-        if ends is None:
-            return None
         m = self.model
         best = None
-        for tip, elbow in (ends, ends[::-1]):  # which end is the hand: the better-separating fit tells
-            u = _unit(tip - elbow)
-            for shift in (-0.03, 0.0, 0.03):  # the blob ends sit a little inside the true ends
-                e = elbow + shift * u
-                cand = np.stack([e, e + m.forearm_length * u, e + (m.forearm_length + m.hand_length) * u])
-                pose = self.fitter.fit(maps, cand, cand, search_px=(14.0, 10.0) + tuple(self.config.search_px))
-                s = self.fitter.score(maps, pose)
-                if best is None or s > best[1]:
-                    best = (pose, s)
+        for tip, elbow in itertools.chain.from_iterable(((c, c[::-1]) for c in limb_candidates_from_maps(maps.prob, self.cameras))):
+            u = _unit(tip - elbow)  # both orientations: the better-separating fit tells which end is the hand
+            cand = np.stack([elbow, elbow + m.forearm_length * u, elbow + (m.forearm_length + m.hand_length) * u])
+            pose = self.fitter.fit(maps, cand, cand, search_px=(14.0, 10.0) + tuple(self.config.search_px))
+            pose = search_hand(self.fitter, maps, pose, self.config, self.config.axial_search_m)
+            s = self.fitter.score(maps, pose)
+            if best is None or s > best[1]:
+                best = (pose, s)
         return best
 
 
@@ -938,17 +952,25 @@ def _blob_axis_ends(labels: np.ndarray, blob) -> tuple[np.ndarray, np.ndarray, f
     return pts[s >= np.percentile(s, 99)].mean(0), pts[s <= np.percentile(s, 1)].mean(0), width_hi, width_lo
 
 
-def limb_ends_from_maps(maps: Sequence[np.ndarray], cameras: Sequence[Camera], min_area: int = 60,
-                        max_area_frac: float = 0.05, max_reproj_px: float = 8.0,
-                        threshold: float = 0.5) -> Optional[tuple[np.ndarray, np.ndarray]]:
-    """The limb's finger tip and elbow end in 3D from the limb probability images (None if not found).
+def limb_ends_from_maps(maps: Sequence[np.ndarray], cameras: Sequence[Camera], **kw) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """The best candidate of :func:`limb_candidates_from_maps` (None if there is none)."""
+    cands = limb_candidates_from_maps(maps, cameras, **kw)
+    return cands[0] if cands else None
+
+
+def limb_candidates_from_maps(maps: Sequence[np.ndarray], cameras: Sequence[Camera], min_area: int = 60,
+                              max_area_frac: float = 0.05, max_reproj_px: float = 8.0, threshold: float = 0.5,
+                              max_candidates: int = 6, distinct_m: float = 0.08) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Candidate limbs (finger tip, elbow end) in 3D from the limb probability images, best first.
 
     Every combination of one blob per view (the six largest) is tried with
     both end orderings per view; the ends are triangulated and the
-    combination with the smallest reprojection error (epipolar consistency)
-    whose 3D length is that of a forearm with hand (:data:`LIMB_LENGTH_RANGE`)
-    wins.  The finger tip is the end where the blobs are narrower (the model
-    tapers from the elbow's 4.3 cm radius to the finger tips).
+    combinations whose 3D length is that of a forearm with hand
+    (:data:`LIMB_LENGTH_RANGE`) and whose reprojection error is small
+    (epipolar consistency) are kept, by increasing error, distinct segments
+    only (the head and neck, the other forearm may qualify too: the caller
+    tells them apart by fitting the model).  The finger tip is guessed as the
+    end where the blobs are narrower (the caller checks it by the fit).
     """
     per_view = []
     for prob in maps:
@@ -957,8 +979,8 @@ def limb_ends_from_maps(maps: Sequence[np.ndarray], cameras: Sequence[Camera], m
         blobs = [b for b in blobs if b.area <= max_area_frac * mask.size][:6]
         per_view.append([_blob_axis_ends(labels, b) for b in blobs])
     if any(not v for v in per_view):
-        return None
-    best = None
+        return []
+    found: list[tuple[float, tuple[np.ndarray, np.ndarray]]] = []
     for combo in itertools.product(*per_view):
         for flips in itertools.product((False, True), repeat=len(combo) - 1):
             ends_a, ends_b, width_a, width_b = [], [], 0.0, 0.0
@@ -981,9 +1003,17 @@ def limb_ends_from_maps(maps: Sequence[np.ndarray], cameras: Sequence[Camera], m
             length = float(np.linalg.norm(A - B))
             if not LIMB_LENGTH_RANGE[0] <= length <= LIMB_LENGTH_RANGE[1] or err > max_reproj_px:
                 continue
-            if best is None or err < best[0]:
-                best = (err, (A, B) if width_a < width_b else (B, A))
-    return None if best is None else best[1]
+            found.append((err, (A, B) if width_a < width_b else (B, A)))
+    found.sort(key=lambda c: c[0])
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    for _, (tip, elbow) in found:  # distinct 3D segments only (either orientation)
+        if any(min(np.linalg.norm(tip - t) + np.linalg.norm(elbow - e), np.linalg.norm(tip - e) + np.linalg.norm(elbow - t))
+               < 2 * distinct_m for t, e in out):
+            continue
+        out.append((tip, elbow))
+        if len(out) >= max_candidates:
+            break
+    return out
 
 
 def initial_pose(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: Optional[LimbFitConfig] = None
@@ -1034,13 +1064,54 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
     return float(np.median(out)) if out else None
 
 
-def orient_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], start: np.ndarray, config: LimbFitConfig) -> np.ndarray:
+def initial_poses(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: Optional[LimbFitConfig] = None) -> list[np.ndarray]:
+    """Coarse poses (3, 3) of every candidate limb of :func:`limb_candidates_from_maps` (see :func:`initial_pose`)."""
+    ratio = INIT_HAND_RATIOS[len(INIT_HAND_RATIOS) // 2]
+    out = []
+    for tip, elbow in limb_candidates_from_maps(maps, cameras):
+        total = float(np.linalg.norm(tip - elbow))
+        u = (tip - elbow) / max(total, 1e-9)
+        forearm = total / (1.0 + TIP_FRACTION * ratio)
+        wrist = elbow + forearm * u
+        out.append(np.stack([elbow, wrist, wrist + ratio * forearm * u]))
+    return out
+
+
+def choose_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], candidates: Sequence[np.ndarray],
+                       config: LimbFitConfig) -> tuple[np.ndarray, float]:
+    """The candidate limb the cone model fits best (Hahn et al. 2's coarse initialisation, made selective).
+
+    Other skin-coloured moving things may triangulate to a limb-long segment
+    too (the head and neck of a worker who leans, the other forearm); each
+    candidate is oriented and fitted (:func:`orient_coarse_pose`) and the one
+    with the best normalised region separation wins (a head's round skin
+    region spills over the model's elbow, the model covers it badly).
+    Returns the oriented coarse pose and its fitted separation.
+    """
+    best = None
+    for cand in candidates:
+        pose, fitted = orient_coarse_pose(ev, cameras, cand, config, return_fit=True)
+        s = LimbFitter(cameras, _model_of(fitted), config).score(ev, fitted)
+        if best is None or s > best[1]:
+            best = (pose, s)
+    if best is None:
+        raise ValueError("no candidate limb for the coarse initialisation")
+    return best
+
+
+def _model_of(pose: np.ndarray) -> LimbModel:
+    return LimbModel(float(np.linalg.norm(pose[1] - pose[0])), float(np.linalg.norm(pose[2] - pose[1])))
+
+
+def orient_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], start: np.ndarray, config: LimbFitConfig,
+                       return_fit: bool = False):
     """The coarse pose or its reverse (elbow and finger tip swapped), whichever fits the first frame better.
 
     The blob's two ends look alike at this resolution (the palm is nearly as
     wide as the elbow, a sleeve may narrow the elbow end); the cone model is
     not symmetric, so the region energy of the two fitted orientations (each with the
     hand-direction search, the wrist may be bent sharply) tells them apart.
+    Returns the oriented straight start, and with ``return_fit`` also its fit.
     """
     E, W, H = start
     total = float(np.linalg.norm(W - E) + TIP_FRACTION * np.linalg.norm(H - W))
@@ -1057,8 +1128,8 @@ def orient_coarse_pose(ev: "FrameEvidence", cameras: Sequence[Camera], start: np
         pose = search_hand(fitter, ev, pose, loose, config.axial_search_m)  # the wrist may be bent sharply
         s = fitter.energies(ev, pose[None])[0]
         if best is None or s > best[0]:
-            best = (s, cand)
-    return best[1]
+            best = (s, cand, pose)
+    return (best[1], best[2]) if return_fit else best[1]
 
 
 def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequence[Camera], start: np.ndarray,
@@ -1136,25 +1207,51 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
 
     ``frame_source(f)`` returns the BGR frames of all views at frame ``f``
     (random access: the background is learnt from frames spread over the
-    sequence first).  ``sites`` is accepted for the pipeline's interface;
-    the tip end is told from the elbow end by the blob's shape, not by sites.
+    sequence first).  The track starts at the first frame where the coarse
+    initialisation finds the limb; frames before it are tracked backwards
+    from there.  The elbow is finally re-placed at the forearm length
+    measured over the sequence (:func:`with_forearm_length`).  ``sites`` is
+    accepted for the pipeline's interface and not used: the hand end is told
+    from the elbow end by the fit.
     """
     cfg = config or LimbFitConfig()
     if n_frames < 1:
         raise ValueError(f"track_limb: n_frames must be >= 1, got {n_frames}")
     if evidence is None:
         evidence = LimbEvidence.learn(frame_source, n_frames, cfg)
-    first = list(frame_source(0))
-    coarse, _ = initial_pose(evidence.probability_maps(first), cameras, cfg)
-    init = [first] + [list(frame_source(f)) for f in range(1, min(cfg.init_frames, n_frames))]
+    # the coarse initialisation needs a frame where the limb is one clean blob in every view (not merged
+    # with the other arm, not behind something): the first such frame starts the track
+    coarse, start = None, 0
+    for f in range(0, min(n_frames, cfg.init_search_frames), cfg.init_search_step):
+        ev = evidence.frame(frame_source(f))
+        candidates = initial_poses(ev.prob, cameras, cfg)
+        if not candidates:
+            continue
+        pose, separation = choose_coarse_pose(ev, cameras, candidates, cfg)
+        if separation < cfg.init_min_score:  # the limb is merged with something or hidden here: later
+            continue
+        coarse, start = pose, f
+        break
+    if coarse is None:
+        raise ValueError(f"no limb-coloured foreground blob triangulates consistently across the views and fits the "
+                         f"limb model (separation >= {cfg.init_min_score}) in the first {min(n_frames, cfg.init_search_frames)} "
+                         f"frames (every {cfg.init_search_step}th tried) for the coarse initialisation")
+    first = list(frame_source(start))
+    init = [first] + [list(frame_source(f)) for f in range(start + 1, min(start + cfg.init_frames, n_frames))]
     pose, model = refine_initial_pose(init, cameras, coarse, evidence, cfg)
     evidence.skin = learn_limb_colour(first, cameras, pose, model, evidence.skin, cfg.min_skin_sum)
     tracker = LimbTracker(cameras, model, pose, evidence, cfg)
     out = np.full((n_frames, 3, 3), np.nan)
-    for f in range(n_frames):
-        out[f] = tracker.step(first if f == 0 else frame_source(f))
+    for f in range(start, n_frames):
+        out[f] = tracker.step(first if f == start else frame_source(f))
         if progress is not None:
             progress(1)
+    if start > 0:  # the frames before the start, tracked backwards from it with the lengths learnt meanwhile
+        back = LimbTracker(cameras, tracker.model, out[start], evidence, replace(cfg, length_frames=0))
+        for f in range(start - 1, -1, -1):
+            out[f] = back.step(frame_source(f))
+            if progress is not None:
+                progress(1)
     return with_forearm_length(out, tracker.model.forearm_length)
 
 
