@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 import pytest
 
-from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand, track_hand
+from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand, smooth_hand_track, track_hand
 from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
 W, H = 320, 240
@@ -215,3 +213,27 @@ def test_a_hand_resting_before_it_moves_is_reported_from_the_first_frame():
     errs = np.array([np.linalg.norm(np.subtract(o.xy, path[i])) for i, o in enumerate(obs)])
     assert np.median(errs) < 3.0 and errs.max() < 8.0
     assert errs[:12].max() < 6.0
+
+
+def test_joint_path_keeps_the_hand_end_through_ambiguous_frames_and_fills_short_gaps():
+    """Both ends of an arm blob logged every frame: the path stays on the hand end (below its root), crosses
+    a compact stretch and a 3-frame gap, and ignores a far-off blob."""
+    n = 40
+    hand = np.stack([100.0 + 2.0 * np.arange(n), np.full(n, 150.0)], axis=1)
+    root = np.array([80.0, 100.0])
+    log = {}
+    for t in range(n):
+        if 25 <= t < 28:
+            continue  # no blob at all: the hand hidden
+        if 15 <= t < 20:
+            log[t] = [(hand[t], None, 60)]  # the forearm hidden: a compact blob
+        else:
+            log[t] = [(hand[t], root, 300), (root, hand[t], 300)]
+        if t == 30:
+            log[t].append((np.array([250.0, 40.0]), None, 80))  # a skin-coloured blob elsewhere
+    path = smooth_hand_track(log, n, HandTrackerConfig())
+    assert path.shape == (n, 2) and np.all(np.isfinite(path))
+    assert np.abs(path - hand).max() < 1e-6  # the gap is filled on the straight line the hand moved along
+    # a gap longer than smooth_fill_frames stays empty
+    long_gap = {t: hyps for t, hyps in log.items() if not 20 <= t < 35}
+    assert np.isnan(smooth_hand_track(long_gap, n, HandTrackerConfig())[20:35]).all()

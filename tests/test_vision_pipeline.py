@@ -10,7 +10,6 @@ import json
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -159,14 +158,16 @@ def _object_hits(pkg, sim, frame: int = 10) -> tuple[int, int]:
     return found, total
 
 
-@pytest.mark.xfail(strict=True, reason="SIFT finds almost none of the 14-35 px objects of the 320x240 renders; docs/results/vision.md")
+@pytest.mark.xfail(strict=True, reason="SIFT finds 2-5 % of the object-frames of the 14-35 px objects of the 320x240 renders "
+                                       "(the templates are frontal eye-level renders); docs/results/vision.md")
 def test_tabletop_objects_meet_target(detected_tabletop):
     _, pkg, sim, _ = detected_tabletop
     found, total = _object_hits(pkg, sim)
     assert total >= 12 and found >= 0.95 * total
 
 
-@pytest.mark.xfail(strict=True, reason="below the brief's target on the simulator renders; figures in docs/results/vision.md")
+@pytest.mark.xfail(strict=True, reason="median 3.5 px, 85 % kept on this clip (target 3 px, 98 %): hands hidden behind what they "
+                                       "hold, arm ends mistaken in stretches; docs/results/vision.md")
 def test_tabletop_hand_meets_target(detected_tabletop):
     _, pkg, sim, masks = detected_tabletop
     median, _, _, kept = _hand_figures(pkg, sim, masks)

@@ -12,22 +12,26 @@ Per frame:
    full frame is segmented only to (re)acquire the hand.
 2. **Hand point in a blob** (:func:`arm_geometry`): a skin blob is the hand
    alone or the hand with its bare forearm.  Its principal axis gives two
-   ends; the hand is the end that continues the track's hand (Kalman
-   prediction) while the other continues the arm's root (where the forearm
-   disappears into the sleeve or the image border).  A root *anchor* is
-   learnt online (running mean of the root end): the hand is the end
-   farther from where the arm comes from, and a track that ends up on the
-   elbow end is swapped back when the anchor, or the ends' motion (the hand
-   moves more than the elbow), says so for a few frames.
+   ends; at each end the hand point is the centroid of the pixels within
+   ``hand_length_radii`` local hand radii of the tip.  The hand is the end
+   that continues the track's hand (Kalman prediction) while the other
+   continues the arm's root (where the forearm disappears into the sleeve
+   or the image border).  The ends are swapped when the root end has spread
+   more than the hand end over the last 3 s (the elbow stays near the
+   body, the hand roams), or, for a few frames running, when the tracked
+   end is nearer the running mean of the root (the *anchor*).
 3. **Kalman tracking**: constant velocity (filterpy), Mahalanobis gate.
 4. **Acquisition and backward fill**: a candidate blob that keeps being seen
-   and moves is confirmed as the hand.  Frames seen while searching are kept;
-   ``backfill_delay`` frames after an acquisition (once the hand has left the
-   place where it rested, and the scene model has learnt what lies under
-   it) the hand is tracked *backwards* through them from where it was
-   acquired, so a hand that rested still before it first moved is reported
-   from the first frame.  These corrections are handed out by
-   :meth:`HandTracker.pop_revisions` (offline use: :func:`track_hand`).
+   and moves is confirmed as the hand (a still one after 2 s).  Frames seen
+   while searching are kept; ``backfill_delay`` frames after an acquisition
+   (once the hand has left the place where it rested) the hand is tracked
+   *backwards* through them from where it was acquired, so a hand that
+   rested still before it first moved is reported from the first frame.
+   These corrections are handed out by :meth:`HandTracker.pop_revisions`.
+5. **Joint path (offline)**: every frame's hand/root hypotheses are logged;
+   :func:`smooth_hand_track` chooses the hand through the whole clip by
+   Viterbi, so which end of the arm is the hand is decided per stretch of
+   frames, not per frame.  :func:`track_hand` and the pipeline report it.
 
 Track states (``TrackStatus``), explicit in every frame's output:
 
@@ -100,7 +104,7 @@ class HandTrackerConfig:
     background_every: int = 45  # frames between background-histogram updates of the colour model
     elongation_min: float = 1.6  # a blob less elongated than this (axis ratio) is the hand alone
     hand_length_radii: float = 2.0  # the hand's length along the forearm, in hand half-widths (the hand point: centroid of that end)
-    root_from_top: bool = True  # before an anchor is learnt, the arm comes from the top of the image (person behind the table)
+    root_from_top: bool = True  # prior: the arm comes from the top of the image (the person sits behind the table)
     anchor_rate: float = 0.05  # running-mean rate of the root anchor
     anchor_min_frames: int = 8  # root observations before the anchor is trusted
     anchor_margin: float = 0.3  # the hand end must be farther from the anchor by this fraction of the arm's length ...
