@@ -301,10 +301,24 @@ class TiedMixtureHMMSet:
         if x.shape[0] == 0:
             return -math.inf
         lb = self.emission_logprob(name, x, y)
-        la = lb[0] - math.log(lb.shape[1])
-        for t in range(1, lb.shape[0]):
-            la = logsumexp(la[:, None] + log_a, axis=0) + lb[t]
-        return float(logsumexp(la))
+        # scaled forward recursion in linear space (exact; the per-frame sums carry the log-likelihood):
+        # a matrix-vector product per frame instead of a logsumexp, the spotter calls this in its frame loop
+        peak = lb.max(axis=1)
+        if not np.all(np.isfinite(peak)):
+            return -math.inf
+        b = np.exp(lb - peak[:, None])
+        trans = np.exp(log_a)
+        alpha = b[0] / lb.shape[1]
+        total = float(peak.sum())
+        for t in range(lb.shape[0]):
+            if t > 0:
+                alpha = (alpha @ trans) * b[t]
+            norm = float(alpha.sum())
+            if norm <= 0.0:
+                return -math.inf
+            alpha = alpha / norm
+            total += math.log(norm)
+        return total
 
     def log_likelihood(self, name: str, x: np.ndarray, y: Optional[np.ndarray] = None) -> float:
         """log P(o | lambda_name) by the forward algorithm, with the terminal probability E."""

@@ -140,3 +140,18 @@ def test_filter_parameters_are_checked(hmms):
     for bad in (FilterParams(n_particles=0), FilterParams(n_fresh=2000), FilterParams(threshold=0.0), FilterParams(theta_low=1.1)):
         with pytest.raises(ValueError):
             ParticleFilter(tables, bad, np.random.default_rng(0))
+
+
+def test_restart_spread_lets_later_restarts_start_mid_primitive(hmms):
+    tables = SpotterTables.build(hmms, ["approach"])
+    x, y = _segment("approach", 4, np.random.default_rng(3))
+    later_states = {}
+    for spread in (0.0, 1.0):
+        params = FilterParams(n_particles=400, n_fresh=100, restart_spread=spread)
+        pf = ParticleFilter(tables, params, np.random.default_rng(0))
+        pf.reset()
+        _run(pf, x[:2], y[:2])  # the second step restarts the last M particles
+        later_states[spread] = int(np.sum(pf.state[-params.n_fresh:] > 0))
+    assert later_states[1.0] > later_states[0.0] + params.n_fresh // 4
+    with pytest.raises(ValueError, match="restart_spread"):
+        ParticleFilter(tables, FilterParams(restart_spread=1.5), np.random.default_rng(0))

@@ -136,6 +136,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold
     "nms_frames": 8,
     "start_spread": 0.5,  # > 0: particles of a segment's first frame may start in the first share of a model's states
+    "restart_spread": 0.25,  # > 0: restarts later in a segment may also start in the first share of a model's states
     "follow_exit": True,  # the filter also sees the frames while the segment's end is not yet confirmed (hand outside < exit_frames)
     "fit_check": "background",  # "background": a primitive is reported only if its HMM explains the frames before it at least as well as the filler; "floor": as well as its learned floor; "off"
 }
@@ -608,7 +609,7 @@ class TabletopRecognizer(Recognizer):
                 p[k] = p[k].lower() in ("1", "true", "yes")
         fp = FilterParams(n_particles=int(p["N"]), n_fresh=int(p["M"]), threshold=float(p["threshold"]), theta_low=float(p["theta_low"]),
                           theta_high=float(p["theta_high"]), sigma_theta=float(p["sigma_theta"]), scaling=bool(p["scaling"]),
-                          start_spread=float(p["start_spread"]))
+                          start_spread=float(p["start_spread"]), restart_spread=float(p["restart_spread"]))
         fp.validate()
         return fp, p
 

@@ -130,6 +130,7 @@ class FilterParams:
     sigma_theta: float = 0.1
     scaling: bool = True
     start_spread: float = 0.0  # > 0: on a segment's first frame a particle may start in the first ceil(spread * S) states (0: Pi only, the paper)
+    restart_spread: float = 0.0  # the same for the restarts later in a segment (the M fresh particles, ended primitives)
 
     def validate(self) -> None:
         if self.n_particles < 1:
@@ -142,6 +143,8 @@ class FilterParams:
             raise ValueError(f"theta range must contain 1 and be positive, got [{self.theta_low}, {self.theta_high}]")
         if self.sigma_theta < 0:
             raise ValueError(f"sigma_theta must be >= 0, got {self.sigma_theta}")
+        if not (0 <= self.start_spread <= 1 and 0 <= self.restart_spread <= 1):
+            raise ValueError(f"start_spread and restart_spread must be in [0, 1], got {self.start_spread}, {self.restart_spread}")
 
 
 def _categorical(cum_rows: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -246,9 +249,11 @@ class ParticleFilter:
         cum = self.prior_cum if self.first_step else self.restart_cum
         p_new = np.minimum(np.searchsorted(cum, rng.random(n_new), side="right"), t.n_models - 1)
         q_new = _categorical(t.flat_cum_start[p_new], rng.random(n_new))
-        if self.first_step and self.params.start_spread > 0:
-            # the hand may enter the vicinity with the primitive already under way (another layout, another view)
-            reach = np.maximum(1, np.ceil(self.params.start_spread * t.n_states[p_new])).astype(np.int64)
+        spread = self.params.start_spread if self.first_step else self.params.restart_spread
+        if spread > 0:
+            # the hand may enter the vicinity with the primitive already under way (another layout, another view);
+            # later in a long segment a primitive whose first particles died may be under way too (re-spotting)
+            reach = np.maximum(1, np.ceil(spread * t.n_states[p_new])).astype(np.int64)
             q_new = np.maximum(q_new, np.minimum((rng.random(n_new) * reach).astype(np.int64), reach - 1))
         self.state = q_cont
         self.prim[idx] = p_new
