@@ -131,7 +131,7 @@ class LimbFitConfig:
     # only, so a frame's measure is mostly a lower bound and the model takes an upper quantile
     length_frames: int = 10**9
     length_every: int = 3
-    length_quantile: float = 50.0
+    length_quantile: float = 75.0
     length_min_samples: int = 8
 
 
@@ -902,7 +902,7 @@ class LimbTracker:
         return win.pose.copy()
 
     def _measure_forearm(self, ev: "FrameEvidence", pose: np.ndarray) -> None:
-        """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quantile."""
+        """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quartile."""
         length = measure_forearm_length(ev, self.cameras, self.model, pose, self.config)
         if length is None:
             return
