@@ -4,6 +4,7 @@
     python -m core.vision.accuracy hand-pool PERSON:TASK:REPETITION... [--seed 4]
     python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
+    python -m core.vision.accuracy limb-dataset --data DATA --detected DETECTED
 
 ``hand``: renders the tabletop sequence (frames pass through JPEG at the
 videos' quality, as the MJPG files do), tracks the hand per camera as the
@@ -19,7 +20,10 @@ behind what it holds or stands behind).
 ``limb``: renders the workcell sequence's three views, tracks the limb from
 the coarse initialisation (or, with ``--from-truth``, from the true first
 pose, which isolates the tracker from the initialisation) and reports the
-RMSE of elbow, wrist and hand and the fitting rate.
+RMSE of elbow, wrist and hand and the fitting rate.  ``limb-dataset``: the
+test sequences of a simulated workcell dataset after ``actrec detect``,
+against the truth simulated again from the manifest, beside the
+simulator's own ``limb3d.csv``.
 """
 
 from __future__ import annotations
@@ -194,6 +198,43 @@ def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool
             "rig_distance_m": float(np.linalg.norm(wc.rig_centre(sim.cameras) - wc.workspace_centre()))}
 
 
+def limb_dataset_accuracy(data: str, detected: str) -> list[dict]:
+    """Per test sequence of a simulated workcell dataset (``actrec simulate workcell --out DATA``), the RMSE
+    of the joints detected from its video (``actrec detect DATA/<id> --out DETECTED``) and of the
+    simulator's own ``limb3d.csv`` (the modelled tracker noise), both against the noise-free joints,
+    which are simulated again from the dataset's manifest (seed, plan)."""
+    import json
+    from pathlib import Path
+
+    from ..formats import load_package
+    from ..sim import workcell as wc
+
+    data_dir, det_dir = Path(data), Path(detected)
+    manifest_path = data_dir / "manifest.json"
+    if not manifest_path.exists():
+        raise SystemExit(f"{manifest_path}: not found (limb-dataset needs a simulated workcell dataset)")
+    man = json.loads(manifest_path.read_text())
+    if man.get("scenario") != "workcell":
+        raise SystemExit(f"{manifest_path}: scenario {man.get('scenario')!r}, expected 'workcell'")
+    frames_of = {s["id"]: s for s in man["sequences"]}
+    rows = []
+    for entry in wc.dataset_plan(int(man["seed"]), bool(man.get("small", False))):
+        sid = entry["id"]
+        if entry["split"] != "test" or not (det_dir / sid / "limb3d.csv").exists():
+            continue
+        sim = wc.simulate_sequence(entry["seed"], entry["person"], entry["split"], frames_of[sid]["frames"], sequence_id=sid,
+                                   disturbances=entry["disturbances"], person_seed=int(man["seed"]), video=False)
+        row = {"id": sid, "rig_distance_m": float(np.linalg.norm(wc.rig_centre(sim.cameras) - wc.workspace_centre())),
+               "disturbances": frames_of[sid].get("disturbance_kinds", [])}
+        for name, joints in (("video", load_package(det_dir / sid).limb.joints), ("simulator", sim.limb.joints)):
+            err = np.linalg.norm(joints - sim.truth, axis=2)
+            rmse = 100 * np.sqrt(np.nanmean(err**2, axis=0))
+            row[name] = {"elbow_rmse_cm": rmse[0], "wrist_rmse_cm": rmse[1], "hand_rmse_cm": rmse[2],
+                         "wrist_median_cm": 100 * float(np.nanmedian(err[:, 1])), "wrist_max_cm": 100 * float(np.nanmax(err[:, 1]))}
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="vision accuracy against simulator truth")
     sub = ap.add_subparsers(dest="what", required=True)
@@ -219,6 +260,9 @@ def main(argv=None) -> int:
     l.add_argument("--frames", type=int, default=80)
     l.add_argument("--from-truth", action="store_true")
     l.add_argument("--distance", type=float, default=None, help="rig distance in metres (default: the sequence's random viewpoint)")
+    ld = sub.add_parser("limb-dataset", help="detected limb3d.csv of a simulated workcell dataset's test sequences against the truth")
+    ld.add_argument("--data", required=True, help="the simulated dataset (with manifest.json)")
+    ld.add_argument("--detected", required=True, help="where `actrec detect` wrote the packages")
     a = ap.parse_args(argv)
     if a.what == "hand":
         res = hand_accuracy(a.person, a.task, a.repetition, a.seed, a.frames)
@@ -252,6 +296,20 @@ def main(argv=None) -> int:
         tot = sum(r["object_frames"] for r in res.values())
         print(f"all cameras: found {100 * sum(r['found'] for r in res.values()) / max(tot, 1):.1f} % of {tot} object-frames, "
               f"events on time {sum(r['events_on_time'] for r in res.values())}/{sum(r['events'] for r in res.values())}")
+    elif a.what == "limb-dataset":
+        rows = limb_dataset_accuracy(a.data, a.detected)
+        if not rows:
+            raise SystemExit(f"{a.detected}: no detected test packages of {a.data}")
+        for r in rows:
+            v, s = r["video"], r["simulator"]
+            print(f"{r['id']} {r['rig_distance_m']:.2f} m {','.join(r['disturbances']) or '-'}: video elbow {v['elbow_rmse_cm']:.2f} "
+                  f"wrist {v['wrist_rmse_cm']:.2f} (median {v['wrist_median_cm']:.2f}, max {v['wrist_max_cm']:.1f}) hand {v['hand_rmse_cm']:.2f} cm"
+                  f" | simulator limb3d.csv elbow {s['elbow_rmse_cm']:.2f} wrist {s['wrist_rmse_cm']:.2f} cm", flush=True)
+        for name in ("video", "simulator"):
+            w = np.array([r[name]["wrist_rmse_cm"] for r in rows])
+            e = np.array([r[name]["elbow_rmse_cm"] for r in rows])
+            print(f"{name}: {len(rows)} sequences, wrist RMSE median {np.median(w):.2f} cm (<= 2 cm in {int(np.sum(w <= 2))}), "
+                  f"elbow RMSE median {np.median(e):.2f} cm (<= 3 cm in {int(np.sum(e <= 3))}), both in {int(np.sum((w <= 2) & (e <= 3)))}")
     else:
         r = limb_accuracy(a.person, a.seed, a.frames, a.from_truth, a.distance)
         print("  ".join(f"{k} {v:.2f}" for k, v in r.items()))
