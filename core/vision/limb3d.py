@@ -6,7 +6,8 @@ the wrist (two cones), the hand from the wrist through palm and knuckles to
 the fingers (three truncated cones and one complete cone for the finger
 tips).  The pose is the three joints elbow E, wrist W and hand centre H
 (world metres); the forearm length ``|W-E|`` and hand length ``|H-W|`` are
-estimated at initialisation and then kept (soft constraints), the cone
+estimated at initialisation (the forearm's refined while tracking) and kept
+by soft constraints in the fit, the cone
 radii are the model's anthropometric defaults (:data:`DEFAULT_CONES`).
 
 Image statistics (the Shape Flow idea, Hahn et al. 2: the curve is fitted
@@ -26,28 +27,43 @@ limb-like inside from a background-like outside.
 Fit: the model's silhouette contour (cone sides, the elbow's rim and the
 finger tip) is projected into every view; along the contour normal the
 offset where the two-sided window means of the limb probability differ most
-(inside higher) is the point's observed edge.  A robust Gauss-Newton step
-moves the 3D joints so that all contour points of all views reach their
-edges at once (soft length constraints and a weak prior towards the
-prediction), repeated with a shrinking search range.  A pose's score is the
-region separation: mean limb probability inside the projected model minus
-the mean in a band just outside it, averaged over the views (1 = perfect).
+(inside higher) is the point's observed edge in the coarse iterations, and
+in the fine ones the offset that best separates the colour statistics of
+both sides (local two-class Fisher criterion of the current frame) where it
+agrees with the probability edge (the probability edge leans outwards by
+the mixed rim pixels).  A robust Gauss-Newton step moves the 3D joints so
+that all contour points of all views reach their edges at once (soft length
+constraints, a weak prior towards the prediction), repeated with a
+shrinking search range.  The elbow rim is one-sided evidence: a sleeve may
+cover the start of the forearm.  Two region terms judge whole poses: the
+separation (mean limb probability inside the model minus in a band just
+outside, averaged over the views, 1 = perfect) and the energy (Chan-Vese:
+the limb log-odds summed over the rasterised union of the cones, which also
+counts limb pixels the model leaves uncovered).  After each fit a
+vectorised search over the hand's direction at the wrist and a shift along
+the forearm, judged by these terms, catches fast wrist flexions.
 
 Tracking: two hypotheses run in parallel (Hahn et al. 2: "two instances of
 the Shape Flow algorithm"): (a) a constant-velocity prediction and (b) the
 last pose; both are fitted and the winner-takes-all choice per frame keeps
-the one with the better region separation; a loser left far behind is
-re-seeded from the winner.  When even the winner separates badly for a few
-frames the limb is re-detected (as at initialisation) and the detection
-competes as hypothesis (b).
+the one with the better region energy; a loser left far behind is re-seeded
+from the winner.  When the winner's separation drops (below an absolute
+bound, or below a share of its own recent record) for a few frames, the
+limb is re-detected as at initialisation and a detection that fits well
+restarts both hypotheses.  The forearm length is measured while tracking
+(where the skin ends at the elbow) and the elbow of every frame re-placed
+at the final length.
 
 Initialisation (coarse, Hahn et al. 2): in each view the limb probability
-image gives blobs; the limb's blob combination is the one whose
-principal-axis end points triangulate consistently across the views
-(epipolar consistency as small reprojection error) with a limb's length;
-the narrow end is the finger tip.  The coarse pose is then fitted with free
-lengths from a few variants of the forearm/hand split on the first frames,
-and the best-separating fit fixes the model's lengths.
+image gives blobs; blob combinations whose principal-axis end points
+triangulate consistently across the views (epipolar consistency as small
+reprojection error) with a limb's length are the candidates (a leaning
+worker's head and neck, the other forearm qualify too); each is fitted in
+both orientations and the best-separating one wins if it separates well,
+otherwise a later frame is tried and the frames before are tracked
+backwards.  Variants of the forearm/hand split and the total length are
+then fitted on the first frames and the best region energy fixes the
+model's lengths.
 """
 
 from __future__ import annotations
