@@ -112,13 +112,14 @@ class WorkcellParams:
     confirm_frames: int = 2
     min_segment_frames: int = 3
     seed: int = 0
-    N: int = 500
-    M: int = 100
-    phase_noise: float = 0.3
-    advance_centre: float = 0.9
-    advance_width: float = 0.04
-    advance_max: float = 0.35
-    init_phase_max: float = 0.0
+    # the particle filter's settings, flat for the CLI/web form; defaults from ParticleParams
+    N: int = ParticleParams.N
+    M: int = ParticleParams.M
+    phase_noise: float = ParticleParams.phase_noise
+    advance_centre: float = ParticleParams.advance_centre
+    advance_width: float = ParticleParams.advance_width
+    advance_max: float = ParticleParams.advance_max
+    init_phase_max: float = ParticleParams.init_phase_max
     measurement_std: float = 0.012
     accel_std: float = 4.0
     enter_unknown: float = 0.5
