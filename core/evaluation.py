@@ -349,10 +349,8 @@ def format_report(report: dict) -> str:
         p = report["primitives"]
         lines.append("Primitives (Li et al. Table II)")
         lines.append(f"{'primitive':<16}{'truth':>6}{'C':>5}{'S':>5}{'I':>5}{'D':>5}{'PER%':>8}")
-        for name, c in p["per_primitive"].items():
+        for name, c in [*p["per_primitive"].items(), ("overall", p["overall"])]:
             lines.append(f"{name:<16}{c['truth']:>6}{c['correct']:>5}{c['substitution']:>5}{c['insertion']:>5}{c['deletion']:>5}{_pct(c['per']):>8}")
-        o = p["overall"]
-        lines.append(f"{'overall':<16}{o['truth']:>6}{o['correct']:>5}{o['substitution']:>5}{o['insertion']:>5}{o['deletion']:>5}{_pct(o['per']):>8}")
         lines.append("")
         lines.append("per camera: " + ", ".join(f"{k} {_pct(v['per'])}%" for k, v in p["per_camera"].items()))
         lines.append("per error type: " + ", ".join(f"{k} {v['count']} ({_pct(v['rate'])}%)" for k, v in p["per_type"].items()))

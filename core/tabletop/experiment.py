@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -31,6 +30,7 @@ from typing import Any, Optional
 from ..evaluation import PAPER_TABLE2, PAPER_TABLE2_OVERALL, PAPER_TABLE3, score_primitives, score_tasks
 from ..formats import Annotations, Event, Result, load_package, read_annotations
 from ..progress import Progress
+from ..sim import dataset_or_simulate
 from .recognizer import TabletopRecognizer, primitive_symbol
 
 TRAIN_CAMERA = "cam2"
@@ -67,12 +67,7 @@ def run_experiment(out_dir: Path, seed: int = 1, data: Optional[Path] = None, qu
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
-    if data is None:
-        from ..sim.tabletop import simulate_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="actrec-tabletop-"))
-        simulate_dataset(data, seed=seed, video=False, small=quick)
-    data = Path(data)
+    data, _ = dataset_or_simulate("tabletop", data, seed, quick)
     man = _load_manifest(data)
     entries = man["sequences"]
     packages = {e["id"]: load_package(data / e["id"], check_videos=False) for e in entries}

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Optional
@@ -22,6 +21,7 @@ from typing import Optional
 import numpy as np
 
 from core.evaluation import PAPER_TABLE1, score_actions
+from core.sim import dataset_or_simulate
 from core.formats import Annotations, Result, SequencePackage, find_packages, load_package, read_annotations
 from core.progress import Progress
 
@@ -155,15 +155,8 @@ def run_experiment(out_dir: Path, seed: int = 1, data: Optional[Path] = None, qu
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
-    if data is None:
-        from core.sim.workcell import simulate_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="actrec-workcell-"))
-        simulate_dataset(data, seed=seed, video=False, small=quick)
-        data_note = f"simulated here: `simulate_dataset(seed={seed}, video=False, small={quick})`"
-    else:
-        data = Path(data)
-        data_note = f"`{data}`"
+    data, simulated = dataset_or_simulate("workcell", data, seed, quick)
+    data_note = f"simulated here: `simulate_dataset(seed={seed}, video=False, small={quick})`" if simulated else f"`{data}`"
     train, test, manifest = _load_split(data)
     model = WorkcellRecognizer.fit(train, seed=seed)
     sites = model.sites_
