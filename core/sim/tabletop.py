@@ -782,7 +782,7 @@ def write_sequence(sim: SimulatedSequence, out: Path, video: bool = True) -> Pat
     """Write ``out/<sequence-id>/`` (sequence.json, objects.csv, hand2d.csv, templates/, videos) and return it.
 
     With ``video`` the four cameras are rendered (core/sim/tabletop_render.py)
-    and every package carries ``templates/<type>.png``.
+    and every package carries ``templates/<type>.png`` and the view templates ``templates/<camera>/<type>.png``.
     """
     root = Path(out) / sim.id
     meta = sim.meta
@@ -794,7 +794,7 @@ def write_sequence(sim: SimulatedSequence, out: Path, video: bool = True) -> Pat
         from .tabletop_render import write_templates, write_videos
 
         write_videos(sim, root)
-        write_templates(root / "templates", sim.texture_seed)
+        write_templates(root / "templates", sim.texture_seed, sim.cameras, sim.person)
     write_package(root, meta, objects=sim.objects, hand=sim.hand)
     return root
 

@@ -318,18 +318,108 @@ def template_image(type_: str, seed: int, height_px: int = 160) -> np.ndarray:
     return img
 
 
-def write_templates(folder: Path, seed: int) -> None:
+def _boxes_overlap(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
+    return abs(a[0] - b[0]) * 2 < a[2] + b[2] + 2 * gap and abs(a[1] - b[1]) * 2 < a[3] + b[3] + 2 * gap
+
+
+def calibration_layout(seed: int, cameras: dict[str, Camera], gap_px: float = 3.0) -> "tt.Layout":
+    """Where the objects stand when the user records the frame the view templates are cropped from.
+
+    A seeded random layout of its own (neither the canonical one nor a
+    sequence's), drawn again until no object's box touches another's in any
+    view and every box lies inside every image, the way a user would spread
+    the objects out to crop each one cleanly.
+    """
+    rng = _rng(seed, "calibration-layout")
+    for _attempt in range(500):
+        layout = tt.random_layout(rng, "calibration")
+        boxes = {cid: [tt._object_boxes(cam, tt.OBJECT_KINDS[t], np.array([[*layout.positions[t], 0.0]]))[0]
+                       for t in tt.OBJECT_TYPES] for cid, cam in cameras.items()}
+        ok = True
+        for cid, bs in boxes.items():
+            W, H = cameras[cid].width, cameras[cid].height
+            for i, b in enumerate(bs):
+                if not np.all(np.isfinite(b)) or b[0] - b[2] / 2 < 1 or b[1] - b[3] / 2 < 1 or b[0] + b[2] / 2 > W - 1 or b[1] + b[3] / 2 > H - 1:
+                    ok = False
+                if any(_boxes_overlap(b, c, gap_px) for c in bs[i + 1:]):
+                    ok = False
+        if ok:
+            return layout
+    raise RuntimeError("no calibration layout keeps the objects apart in every view")  # pragma: no cover
+
+
+def calibration_frame(camera_id: str, cam: Camera, seed: int, person: "tt.Person", layout: "tt.Layout") -> np.ndarray:
+    """One frame of camera ``camera_id`` with the objects standing at ``layout`` and the hand out of view.
+
+    Rendered like the videos: a yaw of each object of its own, a random
+    lighting level within the videos' range, sensor noise and MJPG-quality
+    JPEG compression.
+    """
+    rng = _rng(seed, "calibration-frame", camera_id)
+    frame = _room_layer(camera_id, person.name, seed).copy()
+    _wooden_board(frame, cam, seed, layout.name)
+    _left_arm(frame, cam, person)
+    yaws = rng.normal(0, math.radians(20), size=len(tt.OBJECT_TYPES))
+    standing = []
+    for typ, yaw in zip(tt.OBJECT_TYPES, yaws):
+        res = render_object(cam, typ, np.array([*layout.positions[typ], 0.0]), _yaw_rotation(float(yaw)), seed)
+        if res is not None:
+            standing.append(res)
+    for res in sorted(standing, key=lambda r: -r[3]):
+        _paste(frame, res)
+    gain = 1 + rng.uniform(-LIGHT_CHANGE, LIGHT_CHANGE)
+    frame = cv2.multiply(frame, (gain, gain, gain, 0.0))
+    noise = np.round(rng.normal(0, SENSOR_NOISE_SIGMA, frame.shape)).astype(np.int16)
+    frame = cv2.add(frame, noise, dtype=cv2.CV_8U)
+    _, enc = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, VIDEO_QUALITY])
+    return cv2.imdecode(enc, cv2.IMREAD_COLOR)
+
+
+def view_templates(seed: int, cameras: dict[str, Camera], person: "tt.Person") -> dict[str, dict[str, np.ndarray]]:
+    """{camera: {type: crop}}: each object cropped from one calibration frame of each camera, as a user would.
+
+    The crop is the object's image box in that frame (the box convention of
+    ``objects.csv``: the projected base and top outline), rounded outwards
+    to whole pixels; it keeps the table and wall pixels inside the box.
+    """
+    layout = calibration_layout(seed, cameras)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for cid, cam in cameras.items():
+        frame = calibration_frame(cid, cam, seed, person, layout)
+        crops = {}
+        for typ in tt.OBJECT_TYPES:
+            x, y, w, h = tt._object_boxes(cam, tt.OBJECT_KINDS[typ], np.array([[*layout.positions[typ], 0.0]]))[0]
+            x0, y0 = int(math.floor(x - w / 2)), int(math.floor(y - h / 2))
+            x1, y1 = int(math.ceil(x + w / 2)), int(math.ceil(y + h / 2))
+            crops[typ] = frame[y0:y1, x0:x1].copy()
+        out[cid] = crops
+    return out
+
+
+def _write_png(path: Path, img: np.ndarray) -> None:
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover
+        raise RuntimeError(f"cannot encode template {path}")
+    if not path.exists() or path.read_bytes() != buf.tobytes():
+        tmp = path.parent / f".{path.name}.part"
+        tmp.write_bytes(buf.tobytes())
+        tmp.replace(path)
+
+
+def write_templates(folder: Path, seed: int, cameras: Optional[dict[str, Camera]] = None, person: Optional["tt.Person"] = None) -> None:
+    """``folder/<type>.png`` (the generic frontal renders) and, given the cameras and the person,
+    ``folder/<camera>/<type>.png`` cropped from a calibration frame of each camera (:func:`view_templates`)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     for t in tt.OBJECT_TYPES:
-        ok, buf = cv2.imencode(".png", template_image(t, seed))
-        if not ok:  # pragma: no cover
-            raise RuntimeError(f"cannot encode template {t}")
-        path = folder / f"{t}.png"
-        if not path.exists() or path.read_bytes() != buf.tobytes():
-            tmp = folder / f".{t}.png.part"
-            tmp.write_bytes(buf.tobytes())
-            tmp.replace(path)
+        _write_png(folder / f"{t}.png", template_image(t, seed))
+    if cameras is not None:
+        if person is None:
+            raise ValueError("view templates need the person seated at the table (person=...)")
+        for cid, crops in view_templates(seed, cameras, person).items():
+            (folder / cid).mkdir(exist_ok=True)
+            for t, img in crops.items():
+                _write_png(folder / cid / f"{t}.png", img)
 
 
 # ---------------------------------------------------------------------------

@@ -97,31 +97,41 @@ def _transitions(present: np.ndarray) -> list[tuple[int, bool]]:
 
 
 def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9,
-                    sift_every: int = 15) -> dict[str, dict[str, float]]:
+                    sift_every: int = 15, generic: bool = False) -> dict[str, dict[str, float]]:
     """Objects from templates (SIFT on the static scene + presence tracking) against the simulator's objects.csv.
 
     Per camera: the share of object-frames (rows of the sim's objects.csv)
     with a detection of the same type within 5 px, the detections that match
     no row (false), and the appear/disappear events of the truth matched by a
-    detected event of the same type and direction within 2 frames.
+    detected event of the same type and direction within 2 frames.  The
+    templates are the view templates the simulator writes
+    (``templates/<camera>/<type>.png``, cropped from a calibration frame of
+    each camera), with ``generic`` the frontal renders ``templates/<type>.png``.
     """
     from ..sim import tabletop as tt
-    from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, template_image
+    from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, template_image, view_templates
     from .hand_tracker import HandTracker, scene_sample_frames
-    from .objects import ObjectPresenceTracker, SiftObjectRecognizer
+    from .objects import ObjectPresenceTracker, camera_recognizer
     from .skin import AdaptiveSkinModel, median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
-    rec = SiftObjectRecognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
+    views = None if generic else view_templates(sim.texture_seed, sim.cameras, sim.person)
     out = {}
     for cam in sim.cameras:
+        if views is None:
+            rec = camera_recognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
+        else:
+            rec = camera_recognizer(views[cam], views[cam])
         n = min(frames, sim.frame_count)
         clip = [_jpeg(fr, VIDEO_QUALITY) for f, fr in zip(range(n), render_frames(sim, cam))]
         tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i] for i in scene_sample_frames(n)], AdaptiveSkinModel()))
         presence = ObjectPresenceTracker(cam, rec, sift_every=sift_every)
+        t_objects = 0.0
         for fr in clip:
             tracker.step(fr)
+            t0 = time.perf_counter()
             presence.step(fr, tracker.hand_mask())
+            t_objects += time.perf_counter() - t0
         rows = presence.rows()
         truth = sim.objects.for_camera(cam)
         keep = truth.frame < n
@@ -137,6 +147,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
                 found += 1
                 used[cand[np.argmin(np.linalg.norm(d_xy[cand] - xy, axis=1))]] = True
         events = on_time = 0
+        misses = []
         for typ in sim.object_types:
             p_true = np.zeros(n, bool)
             p_true[t_frame[t_type == typ]] = True
@@ -145,9 +156,15 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
             det_events = _transitions(p_det)
             for f, up in _transitions(p_true):
                 events += 1
-                on_time += any(df_ == up and abs(g - f) <= 2 for g, df_ in det_events)
+                hit = any(df_ == up and abs(g - f) <= 2 for g, df_ in det_events)
+                on_time += hit
+                if not hit:  # the nearest detected event of that direction, for the report
+                    near = [g - f for g, df_ in det_events if df_ == up]
+                    misses.append(f"{typ} {'put' if up else 'take'}@{f}: "
+                                  + (f"{min(near, key=abs):+d}" if near else "none"))
         out[cam] = {"object_frames": int(keep.sum()), "found": found, "found_share": found / max(int(keep.sum()), 1),
-                    "false_rows": int((~used).sum()), "events": events, "events_on_time": on_time}
+                    "false_rows": int((~used).sum()), "events": events, "events_on_time": on_time, "event_misses": misses,
+                    "objects_frames_per_s": n / max(t_objects, 1e-9)}
     return out
 
 
@@ -254,6 +271,7 @@ def main(argv=None) -> int:
     o.add_argument("--seed", type=int, default=4)
     o.add_argument("--frames", type=int, default=10**9)
     o.add_argument("--sift-every", type=int, default=15)
+    o.add_argument("--generic", action="store_true", help="the generic frontal templates instead of the view templates")
     l = sub.add_parser("limb")
     l.add_argument("person")
     l.add_argument("--seed", type=int, default=5)
@@ -289,10 +307,11 @@ def main(argv=None) -> int:
               f"kept {100 * np.mean(e <= 8):.1f} %  > 20 px {100 * np.mean(np.isfinite(e) & (e > 20)):.1f} %  "
               f"untracked {100 * np.mean(~np.isfinite(e)):.1f} %")
     elif a.what == "objects":
-        res = object_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, a.sift_every)
+        res = object_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, a.sift_every, a.generic)
         for cam, r in res.items():
             print(f"{cam}: object-frames {r['object_frames']}  found within 5 px {r['found']} ({100 * r['found_share']:.1f} %)  "
-                  f"false rows {r['false_rows']}  events on time {r['events_on_time']}/{r['events']}")
+                  f"false rows {r['false_rows']}  events on time {r['events_on_time']}/{r['events']}  "
+                  f"{r['objects_frames_per_s']:.0f} frames/s" + (f"  missed: {', '.join(r['event_misses'])}" if r["event_misses"] else ""))
         tot = sum(r["object_frames"] for r in res.values())
         print(f"all cameras: found {100 * sum(r['found'] for r in res.values()) / max(tot, 1):.1f} % of {tot} object-frames, "
               f"events on time {sum(r['events_on_time'] for r in res.values())}/{sum(r['events'] for r in res.values())}")

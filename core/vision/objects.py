@@ -31,7 +31,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Iterable, Optional
 
 import cv2
 import numpy as np
@@ -54,6 +54,8 @@ class ObjectTemplate:
     mask: np.ndarray
     keypoints: np.ndarray  # (n, 2) float32 crop pixel coordinates
     descriptors: np.ndarray  # (n, 128) float32
+    view: bool = False  # cropped from a frame of this camera: already at the object's size in the frame
+    scaled: tuple = ()  # view templates: (scale, BGR copy resized by scale) for the NCC search
 
     @property
     def size(self) -> tuple[int, int]:
@@ -72,6 +74,7 @@ class ObjectDetection2D:
     inliers: int
     transform: np.ndarray  # 2x3, crop pixels -> frame pixels
     score: float = 0.0  # NCC of the warped template with the frame
+    source: str = "sift"  # "sift": found by SIFT (then placed by NCC with a view template); "ncc": found by the NCC search
 
     @property
     def centre(self) -> np.ndarray:
@@ -94,13 +97,19 @@ def _bgr(img: np.ndarray) -> np.ndarray:
     return img
 
 
+TEMPLATE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
 def load_templates(folder: Path, upscale_to: int = 0) -> dict[str, np.ndarray]:
-    """``<folder>/<type>.png`` (also .jpg) -> {type: image}; raises ValueError naming an unreadable file."""
+    """``<folder>/<type>.png`` (also .jpg) -> {type: image}; raises ValueError naming an unreadable file.
+
+    Sub-folders (the view templates ``<folder>/<camera>/``) are not read here: see :func:`templates_for_camera`.
+    """
     out: dict[str, np.ndarray] = {}
     if not folder.is_dir():
         return out
     for p in sorted(folder.iterdir()):
-        if p.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        if not p.is_file() or p.suffix.lower() not in TEMPLATE_SUFFIXES:
             continue
         img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if img is None:
@@ -111,6 +120,27 @@ def load_templates(folder: Path, upscale_to: int = 0) -> dict[str, np.ndarray]:
             img = (img[:, :, :3].astype(np.float32) * alpha + 128.0 * (1 - alpha)).astype(np.uint8)
         out[p.stem] = img
     return out
+
+
+def templates_for_camera(folder: Path, camera: str) -> tuple[dict[str, np.ndarray], set[str]]:
+    """The templates to look for in camera ``camera``'s video: ``({type: image}, view types)``.
+
+    ``<folder>/<camera>/<type>.png`` (view templates: each object cropped
+    once from a frame of that camera) are preferred; a type without one there
+    falls back to the generic ``<folder>/<type>.png``.  The view types are
+    those with a view template.  Raises ValueError naming a file
+    that cannot be read.
+    """
+    folder = Path(folder)
+    generic = load_templates(folder)
+    own = load_templates(folder / camera) if (folder / camera).is_dir() else {}
+    return {**generic, **own}, set(own)
+
+
+def camera_recognizer(templates: dict[str, np.ndarray], view_types: Iterable[str] = ()) -> "SiftObjectRecognizer":
+    """The recogniser for one camera: the frame upsampled 3x when it has view templates (12-40 px crops), else 2x."""
+    view_types = set(view_types)
+    return SiftObjectRecognizer(templates, view_types=view_types, upsample=3.0 if view_types else 2.0)
 
 
 def object_region(template: np.ndarray, tolerance: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
@@ -133,22 +163,47 @@ def object_region(template: np.ndarray, tolerance: float = 6.0) -> tuple[np.ndar
     return img[sl].copy(), obj[sl].astype(np.uint8) * 255
 
 
+def _box_overlap(a: "ObjectDetection2D", b: "ObjectDetection2D") -> float:
+    """Intersection of two detections' boxes over the smaller box's area."""
+    ix = min(a.x + a.w / 2, b.x + b.w / 2) - max(a.x - a.w / 2, b.x - b.w / 2)
+    iy = min(a.y + a.h / 2, b.y + b.h / 2) - max(a.y - a.h / 2, b.y - b.h / 2)
+    if ix <= 0 or iy <= 0:
+        return 0.0
+    return ix * iy / max(min(a.w * a.h, b.w * b.h), 1e-9)
+
+
 class SiftObjectRecognizer:
-    """SIFT recognition of object templates on the static scene (Li et al. II-A; Lowe 2004).
+    """SIFT recognition of object templates on the static scene (Li et al. II-A; Lowe 2004), with NCC placement.
 
     Objects in a 320x240 view are 14-40 px tall, so both sides are brought to a
     common scale first: the frame is upsampled ``upsample`` times and each
-    template is described at the sizes ``object_heights`` (px in the frame)
-    it may have there.  Per type, SIFT matches pass Lowe's ratio test; a
-    RANSAC similarity (rotation, uniform scale, translation) maps the template
-    crop into the frame; an instance needs ``min_inliers`` distinct frame
+    template is described at the sizes it may have there: a generic template
+    (``templates/<type>.png``, any view) at the heights ``object_heights``
+    (px in the frame), a view template (``templates/<camera>/<type>.png``,
+    cropped from a frame of this camera) at its own size times
+    ``view_scales``.  Per type, SIFT matches pass Lowe's ratio test; a RANSAC
+    similarity (rotation, uniform scale, translation) maps the template crop
+    into the frame; an instance needs ``min_inliers`` distinct frame
     keypoints, a scale within the described sizes, and is verified by the
-    normalised cross-correlation of the warped template with the frame (colour,
-    over the template's object mask) of at least ``verify_ncc``.  The search
-    repeats on the remaining matches for up to ``max_instances`` instances.
+    normalised cross-correlation of the warped template with the frame
+    (colour, over the template's object mask) of at least ``verify_ncc``.
+
+    View templates are small (12-40 px wide): SIFT finds keypoints on the
+    larger, textured ones only.  For them the recogniser also searches the
+    whole frame by NCC (``cv2.matchTemplate``, colour, mean-removed) at the
+    ``view_scales``; a peak of at least ``search_ncc`` whose window has the
+    template's mean colour up to a lighting gain (``gain_range``,
+    ``colour_tolerance``; NCC removes the means) is a candidate.  A
+    SIFT instance of a view template is placed by the NCC peak within
+    ``refine_px`` of it.  Candidates of all types then compete for places:
+    the strongest first (SIFT-found before NCC-only), a candidate
+    overlapping an accepted one (intersection over the smaller box above
+    ``overlap``) is dropped, at most ``max_instances`` per type, a second
+    instance only with a score of at least ``second_ratio`` times the first's.
 
     Parameters:
         templates: {type: BGR or grey image}.
+        view_types: the types whose template is a view template.
         ratio: Lowe's ratio test threshold.
         ransac_px: RANSAC reprojection threshold in frame pixels.
         contrast_threshold: SIFT's contrast threshold (lower: more keypoints on small, blurred objects).
@@ -157,24 +212,44 @@ class SiftObjectRecognizer:
     def __init__(self, templates: dict[str, np.ndarray], ratio: float = 0.85, min_inliers: int = 3,
                  ransac_px: float = 1.5, max_instances: int = 2, upsample: float = 2.0,
                  object_heights: tuple[float, ...] = (14.0, 20.0, 28.0, 40.0, 56.0), verify_ncc: float = 0.45,
-                 contrast_threshold: float = 0.01):
+                 contrast_threshold: float = 0.01, view_types: Iterable[str] = (),
+                 view_scales: tuple[float, ...] = (0.8, 0.85, 0.9, 0.95, 1.0, 1.06, 1.12, 1.18, 1.25),
+                 search_ncc: float = 0.5, refine_px: float = 4.0, overlap: float = 0.4, second_ratio: float = 0.9,
+                 gain_range: tuple[float, float] = (0.7, 1.4), colour_tolerance: float = 0.15):
         if not templates:
             raise ValueError("SIFT object recognition needs at least one template")
         if upsample < 1.0:
             raise ValueError(f"upsample must be at least 1, got {upsample}")
         if not object_heights or min(object_heights) <= 0:
             raise ValueError(f"object_heights must be positive sizes in pixels, got {object_heights}")
+        if not view_scales or min(view_scales) <= 0:
+            raise ValueError(f"view_scales must be positive factors, got {view_scales}")
+        view_types = set(view_types)
+        unknown = view_types - set(templates)
+        if unknown:
+            raise ValueError(f"view_types {sorted(unknown)} have no template")
         self.sift = cv2.SIFT_create(contrastThreshold=contrast_threshold)
         self.matcher = cv2.BFMatcher(cv2.NORM_L2)
         self.ratio, self.min_inliers, self.ransac_px = ratio, min_inliers, ransac_px
         self.max_instances, self.upsample, self.verify_ncc = max_instances, float(upsample), verify_ncc
         self.object_heights = tuple(float(h) for h in object_heights)
+        self.view_scales = tuple(sorted(float(v) for v in view_scales))
+        self.search_ncc, self.refine_px, self.overlap, self.second_ratio = search_ncc, refine_px, overlap, second_ratio
+        self.gain_range, self.colour_tolerance = (float(gain_range[0]), float(gain_range[1])), float(colour_tolerance)
         self.templates: list[ObjectTemplate] = []
         for typ, img in templates.items():
-            crop, mask = object_region(img)
+            view = typ in view_types
+            if view:  # a crop from a frame of this camera: all of it is the object's box
+                crop, mask = _bgr(img), np.full(img.shape[:2], 255, np.uint8)
+                if min(crop.shape[:2]) < 4:
+                    raise ValueError(f"view template {typ!r} is {crop.shape[1]}x{crop.shape[0]} px: too small to recognise")
+                heights = tuple(crop.shape[0] * v for v in self.view_scales)
+            else:
+                crop, mask = object_region(img)
+                heights = self.object_heights
             pts, descs = [], []
             if mask.any():
-                for h in self.object_heights:
+                for h in heights:
                     s = h * self.upsample / crop.shape[0]
                     size = (max(1, int(round(crop.shape[1] * s))), max(1, int(round(crop.shape[0] * s))))
                     g = cv2.resize(_grey(crop), size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
@@ -184,26 +259,126 @@ class SiftObjectRecognizer:
                         pts.append(np.array([k.pt for k in kps], np.float32).reshape(-1, 2) / np.float32(s))
                         descs.append(desc.astype(np.float32))
             n = sum(len(p) for p in pts)
-            if n < self.min_inliers:
+            if n < self.min_inliers and not view:
                 raise ValueError(f"template {typ!r} has too little texture for SIFT ({n} keypoints at the object sizes searched)")
-            self.templates.append(ObjectTemplate(typ, crop, mask, np.concatenate(pts), np.concatenate(descs)))
+            scaled = ()
+            if view:
+                scaled = tuple((v, cv2.resize(crop, (max(3, int(round(crop.shape[1] * v))), max(3, int(round(crop.shape[0] * v)))),
+                                              interpolation=cv2.INTER_AREA if v < 1 else cv2.INTER_LINEAR)) for v in self.view_scales)
+            kp = np.concatenate(pts) if pts else np.zeros((0, 2), np.float32)
+            de = np.concatenate(descs) if descs else np.zeros((0, 128), np.float32)
+            self.templates.append(ObjectTemplate(typ, crop, mask, kp, de, view, scaled))
 
     def detect(self, frame: np.ndarray, ignore: Optional[np.ndarray] = None) -> list[ObjectDetection2D]:
         """All template instances in one BGR (or grey) frame; ``ignore``: uint8 mask of pixels to leave out (the hand)."""
-        up = self.upsample
-        big = cv2.resize(frame, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1.0 else frame
-        mask = None
-        if ignore is not None:
-            mask = cv2.resize(cv2.bitwise_not(ignore), (big.shape[1], big.shape[0]), interpolation=cv2.INTER_NEAREST)
-        kps, desc = self.sift.detectAndCompute(_grey(big), mask)
-        if desc is None or len(kps) < 2:
-            return []
-        frame_pts = np.array([k.pt for k in kps], np.float32) / np.float32(up)
         colour = _bgr(frame)
-        out: list[ObjectDetection2D] = []
+        candidates: list[ObjectDetection2D] = []
+        if any(len(t.keypoints) >= self.min_inliers for t in self.templates):
+            up = self.upsample
+            big = cv2.resize(frame, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1.0 else frame
+            mask = None
+            if ignore is not None:
+                mask = cv2.resize(cv2.bitwise_not(ignore), (big.shape[1], big.shape[0]), interpolation=cv2.INTER_NEAREST)
+            kps, desc = self.sift.detectAndCompute(_grey(big), mask)
+            if desc is not None and len(kps) >= 2:
+                frame_pts = np.array([k.pt for k in kps], np.float32) / np.float32(up)
+                for tpl in self.templates:
+                    if len(tpl.keypoints) >= self.min_inliers:
+                        for det in self._instances(tpl, frame_pts, desc, colour):
+                            if tpl.view:
+                                det = self._refine(tpl, det, colour)
+                            if det is not None:
+                                candidates.append(det)
         for tpl in self.templates:
-            out.extend(self._instances(tpl, frame_pts, desc, colour))
+            if tpl.view:
+                candidates.extend(self._search(tpl, colour))
+        return self._compete(candidates)
+
+    def _ncc_map(self, scaled: np.ndarray, frame: np.ndarray) -> np.ndarray:
+        return cv2.matchTemplate(frame, scaled, cv2.TM_CCOEFF_NORMED)
+
+    def _peak_detection(self, tpl: ObjectTemplate, v: float, scaled: np.ndarray, r: np.ndarray, y: int, x: int,
+                        offset: tuple[int, int], source: str, inliers: int = 0) -> ObjectDetection2D:
+        """A detection at the NCC map's peak (y, x), placed to a fraction of a pixel by a parabola through its neighbours."""
+        def vertex(m1: float, c: float, p1: float) -> float:
+            den = m1 - 2 * c + p1
+            return float(np.clip(0.5 * (m1 - p1) / den, -0.5, 0.5)) if den < -1e-9 else 0.0
+
+        c = float(r[y, x])
+        dx = vertex(r[y, x - 1], c, r[y, x + 1]) if 0 < x < r.shape[1] - 1 else 0.0
+        dy = vertex(r[y - 1, x], c, r[y + 1, x]) if 0 < y < r.shape[0] - 1 else 0.0
+        sh, sw = scaled.shape[:2]
+        cx, cy = offset[0] + x + dx + sw / 2.0, offset[1] + y + dy + sh / 2.0
+        th, tw = tpl.image.shape[:2]
+        M = np.array([[sw / tw, 0.0, cx - sw / 2.0], [0.0, sh / th, cy - sh / 2.0]])
+        return ObjectDetection2D(tpl.type, cx, cy, float(sw), float(sh), inliers, M, c, source)
+
+    def _search(self, tpl: ObjectTemplate, frame: np.ndarray, per_scale: int = 4) -> list[ObjectDetection2D]:
+        """NCC peaks of a view template over the whole frame at each of the view scales."""
+        out = []
+        for v, scaled in tpl.scaled:
+            if scaled.shape[0] > frame.shape[0] or scaled.shape[1] > frame.shape[1]:
+                continue
+            r = self._ncc_map(scaled, frame)
+            k = max(3, (min(scaled.shape[:2]) // 2) | 1)
+            peaks = (r >= cv2.dilate(r, np.ones((k, k), np.uint8))) & (r >= self.search_ncc)
+            ys, xs = np.nonzero(peaks)
+            for i in np.argsort(-r[ys, xs])[:per_scale]:
+                y, x = int(ys[i]), int(xs[i])
+                if self._same_colour(scaled, frame[y:y + scaled.shape[0], x:x + scaled.shape[1]]):
+                    out.append(self._peak_detection(tpl, v, scaled, r, y, x, (0, 0), "ncc"))
         return out
+
+    def _same_colour(self, template: np.ndarray, window: np.ndarray) -> bool:
+        """Whether a window has the template's mean colour up to a lighting gain (NCC removes the means).
+
+        The per-channel ratios of the means must agree within ``colour_tolerance``
+        (relative) and their mean lie within ``gain_range``.
+        """
+        t = template.reshape(-1, 3).mean(axis=0) + 1.0
+        w = window.reshape(-1, 3).mean(axis=0) + 1.0
+        ratio = np.log(w / t)
+        gain = float(ratio.mean())
+        lo, hi = self.gain_range
+        return math.log(lo) <= gain <= math.log(hi) and float(np.abs(ratio - gain).max()) <= self.colour_tolerance
+
+    def _refine(self, tpl: ObjectTemplate, det: ObjectDetection2D, frame: np.ndarray) -> Optional[ObjectDetection2D]:
+        """Place a SIFT instance of a view template at the best NCC within ``refine_px`` of it, at the view scale nearest its own."""
+        scale = math.hypot(det.transform[0, 0], det.transform[1, 0])
+        best = None
+        order = np.argsort([abs(math.log(v / scale)) for v, _ in tpl.scaled])[:3]
+        for i in order:
+            v, scaled = tpl.scaled[i]
+            sh, sw = scaled.shape[:2]
+            pad = int(math.ceil(self.refine_px)) + 1
+            x0, y0 = int(round(det.x - sw / 2.0)) - pad, int(round(det.y - sh / 2.0)) - pad
+            x1, y1 = x0 + sw + 2 * pad, y0 + sh + 2 * pad
+            if x0 < 0 or y0 < 0 or x1 > frame.shape[1] or y1 > frame.shape[0]:
+                continue
+            r = self._ncc_map(scaled, frame[y0:y1, x0:x1])
+            y, x = np.unravel_index(int(np.argmax(r)), r.shape)
+            if best is None or r[y, x] > best.score:
+                best = self._peak_detection(tpl, v, scaled, r, int(y), int(x), (x0, y0), "sift", det.inliers)
+        if best is None or best.score < self.verify_ncc:
+            return None
+        return best
+
+    def _compete(self, candidates: list[ObjectDetection2D]) -> list[ObjectDetection2D]:
+        """The candidates that win their place (see the class docstring)."""
+        accepted: list[ObjectDetection2D] = []
+        first_score: dict[str, float] = {}
+        count: dict[str, int] = {}
+        for det in sorted(candidates, key=lambda d: (d.source != "sift", -d.score)):
+            n = count.get(det.type, 0)
+            # NCC alone cannot tell a second instance from a look-alike patch: further instances need SIFT's geometry
+            if n >= self.max_instances or (n and (det.source != "sift" or det.score < self.second_ratio * first_score[det.type])):
+                continue
+            if any(_box_overlap(det, other) > self.overlap for other in accepted):
+                continue
+            accepted.append(det)
+            count[det.type] = n + 1
+            first_score.setdefault(det.type, det.score)
+        return accepted
 
     def _verify(self, tpl: ObjectTemplate, M: np.ndarray, frame: np.ndarray) -> float:
         """NCC of the template warped by ``M`` with the frame, over the warped object mask (colour)."""
@@ -235,7 +410,10 @@ class SiftObjectRecognizer:
         src = tpl.keypoints[[q for q, _ in good]]
         dst = frame_pts[[t for _, t in good]]
         tw, th = tpl.size
-        s_lo, s_hi = 0.7 * min(self.object_heights) / th, 1.4 * max(self.object_heights) / th
+        if tpl.view:
+            s_lo, s_hi = 0.85 * self.view_scales[0], 1.15 * self.view_scales[-1]
+        else:
+            s_lo, s_hi = 0.7 * min(self.object_heights) / th, 1.4 * max(self.object_heights) / th
         corners = np.array([[0, 0], [tw, 0], [tw, th], [0, th]], np.float32)
         found: list[ObjectDetection2D] = []
         remaining = np.ones(len(good), bool)

@@ -2,7 +2,8 @@
 
 - tabletop (Li et al. II-A): per camera, skin-colour hand tracking
   (:mod:`core.vision.hand_tracker`) -> ``hand2d.csv``; SIFT object
-  recognition from the package's ``templates/<type>.png``
+  recognition from the package's templates, per camera its view templates
+  ``templates/<camera>/<type>.png`` or else ``templates/<type>.png``
   (:mod:`core.vision.objects`) -> ``objects.csv``, unless the package
   brings its own ``objects.csv`` (the paper used labeled objects);
 - workcell (Hahn et al. 2): the hand-forearm model fitted to all calibrated
@@ -30,7 +31,7 @@ from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePa
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
-from .objects import ObjectPresenceTracker, SiftObjectRecognizer, load_templates
+from .objects import ObjectPresenceTracker, camera_recognizer, templates_for_camera
 from .skin import AdaptiveSkinModel, median_scene
 
 TEMPLATES_DIR = "templates"
@@ -86,20 +87,23 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
                     progress: Optional[Callable[[int], None]] = None) -> tuple[HandTable, Optional[ObjectTable]]:
     """Hand tracks per camera and, when the package has templates and no objects.csv, SIFT objects."""
     T = pkg.meta.frame_count
-    recognizer = None
+    recognizers = {}
     if pkg.objects is None:
+        # per camera: its view templates templates/<camera>/<type>.png, else the generic templates/<type>.png
         tdir = pkg.root / TEMPLATES_DIR
-        try:
-            templates = load_templates(tdir)
-        except ValueError as e:
-            raise FormatError(str(tdir), None, str(e)) from None
-        if not templates:
-            raise FormatError(str(pkg.root / "sequence.json"), "objects",
-                              f"a tabletop package with video needs objects.csv or object templates {TEMPLATES_DIR}/<type>.png")
-        try:
-            recognizer = SiftObjectRecognizer(templates)
-        except ValueError as e:
-            raise FormatError(str(tdir), None, str(e)) from None
+        for cam in pkg.meta.cameras:
+            try:
+                templates, view_types = templates_for_camera(tdir, cam.id)
+            except ValueError as e:
+                raise FormatError(str(tdir), None, str(e)) from None
+            if not templates:
+                raise FormatError(str(pkg.root / "sequence.json"), "objects",
+                                  f"a tabletop package with video needs objects.csv or object templates {TEMPLATES_DIR}/<type>.png"
+                                  f" (or {TEMPLATES_DIR}/<camera>/<type>.png); camera {cam.id!r} has none")
+            try:
+                recognizers[cam.id] = camera_recognizer(templates, view_types)
+            except ValueError as e:
+                raise FormatError(str(tdir / cam.id if view_types else tdir), None, str(e)) from None
     hand_xy: dict[str, np.ndarray] = {}
     rows = []
     for cam in pkg.meta.cameras:
@@ -108,7 +112,7 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         scene = median_scene([_read_frame(src, cam.id, f) for f in scene_sample_frames(T)], AdaptiveSkinModel()) if T > 0 else None
         tracker = HandTracker(cam.width, cam.height, config, scene=scene)
         # SIFT on the static scene every OBJECT_SIFT_EVERY frames; presence in between by patch comparison
-        presence = ObjectPresenceTracker(cam.id, recognizer, sift_every=OBJECT_SIFT_EVERY) if recognizer is not None else None
+        presence = ObjectPresenceTracker(cam.id, recognizers[cam.id], sift_every=OBJECT_SIFT_EVERY) if recognizers else None
         xy = np.full((T, 2), np.nan)
         for f in range(T):
             frame = _read_frame(src, cam.id, f)
@@ -127,7 +131,7 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         hand_xy[cam.id] = np.where(np.isfinite(joint), joint, xy)
         if presence is not None:
             rows.extend(presence.rows())
-    objects = ObjectTable.from_rows(rows) if recognizer is not None else None
+    objects = ObjectTable.from_rows(rows) if recognizers else None
     return HandTable(hand_xy), objects
 
 
