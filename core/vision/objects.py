@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Optional
 
@@ -75,6 +75,7 @@ class ObjectDetection2D:
     transform: np.ndarray  # 2x3, crop pixels -> frame pixels
     score: float = 0.0  # NCC of the warped template with the frame
     source: str = "sift"  # "sift": found by SIFT (then placed by NCC with a view template); "ncc": found by the NCC search
+    alternative: bool = False  # a weaker NCC-only candidate of a type that has a better one in this frame
 
     @property
     def centre(self) -> np.ndarray:
@@ -269,8 +270,13 @@ class SiftObjectRecognizer:
             de = np.concatenate(descs) if descs else np.zeros((0, 128), np.float32)
             self.templates.append(ObjectTemplate(typ, crop, mask, kp, de, view, scaled))
 
-    def detect(self, frame: np.ndarray, ignore: Optional[np.ndarray] = None) -> list[ObjectDetection2D]:
-        """All template instances in one BGR (or grey) frame; ``ignore``: uint8 mask of pixels to leave out (the hand)."""
+    def detect(self, frame: np.ndarray, ignore: Optional[np.ndarray] = None, alternatives: int = 0) -> list[ObjectDetection2D]:
+        """All template instances in one BGR (or grey) frame; ``ignore``: uint8 mask of pixels to leave out (the hand).
+
+        ``alternatives``: also up to this many further NCC-only candidates per
+        type (``alternative=True``), for a caller that knows where objects
+        already stand (:class:`ObjectPresenceTracker`).
+        """
         colour = _bgr(frame)
         candidates: list[ObjectDetection2D] = []
         if any(len(t.keypoints) >= self.min_inliers for t in self.templates):
@@ -292,7 +298,24 @@ class SiftObjectRecognizer:
         for tpl in self.templates:
             if tpl.view:
                 candidates.extend(self._search(tpl, colour))
-        return self._compete(candidates)
+        return self._compete(candidates, alternatives)
+
+    def appearance_template(self, type_: str, patch: np.ndarray) -> ObjectTemplate:
+        """A view template of ``type_`` from a patch of this camera's video (an object's own look at rest)."""
+        crop = _bgr(patch)
+        scaled = tuple((v, cv2.resize(crop, (max(3, int(round(crop.shape[1] * v))), max(3, int(round(crop.shape[0] * v)))),
+                                      interpolation=cv2.INTER_AREA if v < 1 else cv2.INTER_LINEAR)) for v in self.view_scales)
+        return ObjectTemplate(type_, crop, np.full(crop.shape[:2], 255, np.uint8), np.zeros((0, 2), np.float32),
+                              np.zeros((0, 128), np.float32), True, scaled)
+
+    def search(self, tpl: ObjectTemplate, frame: np.ndarray, n: int = 1) -> list[ObjectDetection2D]:
+        """The ``n`` best NCC peaks of a view template in a frame (see :meth:`_search`), best first."""
+        found = sorted(self._search(tpl, _bgr(frame)), key=lambda d: -d.score)
+        out: list[ObjectDetection2D] = []
+        for d in found:
+            if len(out) < n and not any(_box_overlap(d, o) > self.overlap for o in out):
+                out.append(d)
+        return out
 
     def _ncc_map(self, scaled: np.ndarray, frame: np.ndarray) -> np.ndarray:
         return cv2.matchTemplate(frame, scaled, cv2.TM_CCOEFF_NORMED)
@@ -363,17 +386,21 @@ class SiftObjectRecognizer:
             return None
         return best
 
-    def _compete(self, candidates: list[ObjectDetection2D]) -> list[ObjectDetection2D]:
+    def _compete(self, candidates: list[ObjectDetection2D], alternatives: int = 0) -> list[ObjectDetection2D]:
         """The candidates that win their place (see the class docstring)."""
         accepted: list[ObjectDetection2D] = []
         first_score: dict[str, float] = {}
         count: dict[str, int] = {}
+        extra: dict[str, int] = {}
         for det in sorted(candidates, key=lambda d: (d.source != "sift", -d.score)):
+            if any(_box_overlap(det, other) > self.overlap for other in accepted):
+                continue
             n = count.get(det.type, 0)
             # NCC alone cannot tell a second instance from a look-alike patch: further instances need SIFT's geometry
             if n >= self.max_instances or (n and (det.source != "sift" or det.score < self.second_ratio * first_score[det.type])):
-                continue
-            if any(_box_overlap(det, other) > self.overlap for other in accepted):
+                if n and det.source == "ncc" and extra.get(det.type, 0) < alternatives:
+                    extra[det.type] = extra.get(det.type, 0) + 1
+                    accepted.append(replace(det, alternative=True))
                 continue
             accepted.append(det)
             count[det.type] = n + 1
@@ -454,6 +481,7 @@ class _Instance:
     patch: np.ndarray  # grey reference patch at the rest pose (float32)
     valid: np.ndarray  # bool, reference pixels that were not covered by the hand
     present: bool = True
+    colour: Optional[np.ndarray] = None  # BGR patch at rest, searched for when the object is gone (put back elsewhere)
 
 
 @dataclass
@@ -461,6 +489,11 @@ class _Pending:
     det: ObjectDetection2D
     first_frame: int
     hits: int = 1
+
+
+def _as_detection(inst: "_Instance") -> ObjectDetection2D:
+    x, y, w, h = inst.xywh
+    return ObjectDetection2D(inst.type, float(x), float(y), float(w), float(h), 0, np.zeros((2, 3)))
 
 
 def _box_slices(xywh: np.ndarray, shape: tuple[int, int]) -> Optional[tuple[slice, slice]]:
@@ -496,7 +529,8 @@ class ObjectPresenceTracker:
     """
 
     def __init__(self, camera: str, recognizer: SiftObjectRecognizer, *, confirm_frames: int = 2, still_px: float = 2.0,
-                 match_ncc: float = 0.6, max_cover: float = 0.6, backdate_frames: int = 12, sift_every: int = 1):
+                 match_ncc: float = 0.6, max_cover: float = 0.6, backdate_frames: int = 12, sift_every: int = 1,
+                 still_ncc: float = 0.97, still_margin: float = 0.02):
         if sift_every < 1:
             raise ValueError(f"sift_every must be at least 1, got {sift_every}")
         self.camera = camera
@@ -505,6 +539,7 @@ class ObjectPresenceTracker:
         self.still_px = still_px
         self.match_ncc = match_ncc
         self.max_cover = max_cover
+        self.still_ncc, self.still_margin = still_ncc, still_margin
         self.sift_every = int(sift_every)
         # an arrival is dated back through the frames since the last SIFT run as well
         self.backdate_frames = backdate_frames + self.sift_every
@@ -571,11 +606,28 @@ class ObjectPresenceTracker:
 
     def _discover(self, frame_bgr: np.ndarray, grey: np.ndarray, cover: Optional[np.ndarray]) -> None:
         f = self.frame
-        dets = self.recognizer.detect(frame_bgr, cover)
+        dets = self.recognizer.detect(frame_bgr, cover, alternatives=1)
+        # a taken object is searched for by its own look at rest as well (it is put back with that look, maybe elsewhere)
+        for inst in self.instances:
+            if not inst.present and inst.colour is not None and not any(d.type == inst.type and d.source == "sift" for d in dets):
+                dets.extend(self.recognizer.search(self.recognizer.appearance_template(inst.type, inst.colour), frame_bgr))
+        standing = [i for i in self.instances if i.present]
+        # where a known object stands no other one can; the rest of the frame is searched for the missing ones
+        dets = [d for d in dets if not any(i.type != d.type and _box_overlap(d, _as_detection(i)) > self.recognizer.overlap
+                                           for i in standing)]
+        ncc_best: dict[str, ObjectDetection2D] = {}
+        sift_types = {d.type for d in dets if d.source == "sift"}
+        for d in dets:
+            if d.source == "ncc" and d.type not in sift_types and not any(i.type == d.type for i in standing) and self._explained(d) is None:
+                if d.type not in ncc_best or d.score > ncc_best[d.type].score:
+                    ncc_best[d.type] = d
         pending: list[_Pending] = []
         for det in dets:
             inst = self._explained(det)
             if inst is not None:
+                continue
+            # NCC alone proposes one new instance per type, only while SIFT finds none and none stands on the table
+            if det.source == "ncc" and ncc_best.get(det.type) is not det:
                 continue
             prev = None
             for p in self.pending:
@@ -587,12 +639,13 @@ class ObjectPresenceTracker:
                 continue
             hits = prev.hits + 1
             if hits >= self.confirm_frames:
-                self._confirm(prev.det, det, grey, cover)
+                self._confirm(prev.det, prev.first_frame, det, frame_bgr, grey, cover)
             else:
                 pending.append(_Pending(det, prev.first_frame, hits))
         self.pending = pending
 
-    def _confirm(self, first: ObjectDetection2D, det: ObjectDetection2D, grey: np.ndarray, cover: Optional[np.ndarray]) -> None:
+    def _confirm(self, first: ObjectDetection2D, first_frame: int, det: ObjectDetection2D, frame_bgr: np.ndarray,
+                 grey: np.ndarray, cover: Optional[np.ndarray]) -> None:
         xywh = np.array([(first.x + det.x) / 2, (first.y + det.y) / 2, (first.w + det.w) / 2, (first.h + det.h) / 2])
         sl = _box_slices(xywh, grey.shape)
         if sl is None:
@@ -605,12 +658,41 @@ class ObjectPresenceTracker:
             self.instances.append(inst)
         else:
             inst.xywh, inst.patch, inst.valid, inst.present = xywh, grey[sl].astype(np.float32), valid, True
+        if valid.all() or inst.colour is None:  # keep its look (best with the hand away) for a later search
+            inst.colour = _bgr(frame_bgr)[sl].copy()
         self.present[self.frame][inst.id] = xywh.copy()
-        # date the arrival back to the first recent frame whose patch already matched
+        # Date the arrival back through the recent frames in which the patch is the resting object's.  A
+        # held object about to be released already stands (nearly) there but moves with the hand by a
+        # pixel or so: its NCC with the rest patch is 0.65-0.95 where a resting one's is 0.99 (only
+        # noise differs), so the criterion is the NCC level of this object at rest, measured between
+        # the two frames that confirmed it, less ``still_margin``.
+        level = self.still_ncc
+        past = next((g for f, g, c in self.history if f == first_frame), None)
+        if past is not None and past.shape == grey.shape:
+            sl_past = _box_slices(xywh, past.shape)
+            rest = masked_ncc(past[sl_past].astype(np.float32), inst.patch, inst.valid)
+            if math.isfinite(rest):
+                level = min(level, rest - self.still_margin)
         for f, g, c in reversed(self.history):
-            if self._verify(inst, g, c) is False:
+            if f >= self.frame:
+                continue
+            if not self._at_rest(inst, g, c, level):
                 break
             self.present[f][inst.id] = xywh.copy()
+
+    def _at_rest(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray], level: float) -> bool:
+        """Whether a past frame shows the object exactly as at rest (NCC >= ``level`` on the pixels the hand leaves free)."""
+        sl = _box_slices(inst.xywh, grey.shape)
+        if sl is None:
+            return False
+        patch = grey[sl].astype(np.float32)
+        if patch.shape != inst.patch.shape:
+            return False
+        valid = inst.valid if cover is None else inst.valid & (cover[sl] == 0)
+        if valid.mean() < 1.0 - self.max_cover:
+            return False
+        ncc = masked_ncc(patch, inst.patch, valid)
+        return math.isfinite(ncc) and ncc >= level
 
     def rows(self) -> list[ObjectRow]:
         out = []
