@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
 
-from core.vision.objects import ObjectPresenceTracker, SiftObjectRecognizer, masked_ncc
+from core.vision.objects import ObjectPresenceTracker, SiftObjectRecognizer, camera_recognizer, masked_ncc, templates_for_camera
 
 W, H = 320, 240
 
@@ -108,3 +110,73 @@ def test_masked_ncc_and_template_errors():
         SiftObjectRecognizer({})
     with pytest.raises(ValueError, match="'blank'"):
         SiftObjectRecognizer({"blank": np.full((40, 40), 128, np.uint8)})
+
+
+# --- view templates (templates/<camera>/<type>.png) on the tabletop simulator's renders -----------------
+
+@pytest.fixture(scope="module")
+def tea_views(tmp_path_factory):
+    """p1 prepare_tea 1 (cup taken at frame 40, put back elsewhere at 69), its templates written as a package does."""
+    from core.sim import tabletop as tt
+    from core.sim.tabletop_render import VIDEO_QUALITY, render_frames, write_templates
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=True)
+    folder = tmp_path_factory.mktemp("templates") / "templates"
+    write_templates(folder, sim.texture_seed, {"cam1": sim.cameras["cam1"]}, sim.person)
+    frames, masks = [], []
+    for f, (fr, m) in enumerate(render_frames(sim, "cam1", hand_mask=True)):
+        if f >= 92:
+            break
+        _, enc = cv2.imencode(".jpg", fr, [cv2.IMWRITE_JPEG_QUALITY, VIDEO_QUALITY])
+        frames.append(cv2.imdecode(enc, cv2.IMREAD_COLOR))
+        masks.append((m > 0).astype(np.uint8) * 255)
+    return sim, folder, frames, masks
+
+
+def test_view_templates_are_preferred_and_find_every_object(tea_views):
+    """The view templates (cropped from a calibration frame at another layout) find all five objects within 5 px."""
+    sim, folder, frames, _ = tea_views
+    assert (folder / "cam1" / "cup.png").is_file() and (folder / "cup.png").is_file()
+    templates, view_types = templates_for_camera(folder, "cam1")
+    assert view_types == set(sim.object_types) and set(templates) == set(sim.object_types)
+    assert max(t.shape[1] for t in templates.values()) < 40  # crops at the scene's scale, not frontal renders
+    _, generic_only = templates_for_camera(folder, "cam2")  # no folder for cam2: the generic templates
+    assert generic_only == set()
+    dets = camera_recognizer(templates, view_types).detect(frames[0])
+    truth = sim.objects.for_camera("cam1")
+    for typ in sim.object_types:
+        x, y = truth.xywh[(truth.frame == 0) & (truth.type == typ)][0, :2]
+        mine = [d for d in dets if d.type == typ]
+        assert len(mine) == 1 and math.hypot(mine[0].x - x, mine[0].y - y) <= 5.0, (typ, mine, (x, y))
+
+
+def test_view_templates_take_and_put_back_elsewhere_on_time(tea_views):
+    """The cup leaves the table at frame 40 and is put down at another place at 69; the events come within 2 frames
+    (SIFT every 15 frames as in the pipeline; the hand masked out; the tea can stays throughout)."""
+    sim, folder, frames, masks = tea_views
+    templates, view_types = templates_for_camera(folder, "cam1")
+    tr = ObjectPresenceTracker("cam1", camera_recognizer(templates, view_types), sift_every=15)
+    for fr, m in zip(frames, masks):
+        tr.step(fr, m)
+    rows = tr.rows()
+    cup = sorted({r.frame for r in rows if r.type == "cup"})
+    gone = [f for f in range(1, len(frames)) if (f in cup) != (f - 1 in cup)]
+    assert len(gone) == 2 and abs(gone[0] - 40) <= 2 and abs(gone[1] - 69) <= 2, gone
+    assert {r.object for r in rows if r.type == "cup"} == {"cup-1"}  # the same cup, found again at its new place
+    after = [r for r in rows if r.type == "cup" and r.frame == len(frames) - 1][0]
+    truth = sim.objects.for_camera("cam1")
+    x, y = truth.xywh[(truth.frame == len(frames) - 1) & (truth.type == "cup")][0, :2]
+    assert math.hypot(after.x - x, after.y - y) <= 5.0
+    assert sorted({r.frame for r in rows if r.type == "tea"}) == list(range(len(frames)))
+
+
+def test_bad_view_template_is_an_error_naming_the_file(tmp_path):
+    (tmp_path / "cam1").mkdir()
+    cv2.imwrite(str(tmp_path / "cup.png"), TEMPLATES["cup"])
+    (tmp_path / "cam1" / "cup.png").write_bytes(b"not an image")
+    with pytest.raises(ValueError, match=r"cam1[/\\]cup\.png: cannot read"):
+        templates_for_camera(tmp_path, "cam1")
+    with pytest.raises(ValueError, match="'cup'.*too small"):
+        SiftObjectRecognizer({"cup": np.zeros((3, 8, 3), np.uint8)}, view_types={"cup"})
+    with pytest.raises(ValueError, match="view_types"):
+        SiftObjectRecognizer(TEMPLATES, view_types={"milk"})
