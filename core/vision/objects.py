@@ -244,7 +244,8 @@ class SiftObjectRecognizer:
                 crop, mask = _bgr(img), np.full(img.shape[:2], 255, np.uint8)
                 if min(crop.shape[:2]) < 4:
                     raise ValueError(f"view template {typ!r} is {crop.shape[1]}x{crop.shape[0]} px: too small to recognise")
-                heights = tuple(crop.shape[0] * v for v in self.view_scales)
+                # SIFT is itself scale-invariant: three sizes suffice (matching cost grows with the pooled keypoints)
+                heights = tuple(crop.shape[0] * v for v in (self.view_scales[0], 1.0, self.view_scales[-1]))
             else:
                 crop, mask = object_region(img)
                 heights = self.object_heights
