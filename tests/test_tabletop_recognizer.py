@@ -155,3 +155,36 @@ def test_filter_follows_the_unconfirmed_exit(model, samples):
     pkg, _ = samples[0]
     frames = {flag: sum(len(t.particles) for t in model.run(pkg, "cam2", N=100, follow_exit=flag)) for flag in (False, True)}
     assert frames[True] > frames[False]
+
+
+def test_exit_rule_stamps_at_the_hands_exit(model, samples):
+    """detection="exit": the time stamp is the hand's last frame in the vicinity plus the offset learned from the labels."""
+    from core.tabletop.features import segment_thread
+
+    assert model.exit_offset_ and all(isinstance(v, int) for v in model.exit_offset_.values())
+    pkg, _ = samples[0]
+    _hand, threads = model.threads(pkg, "cam2")
+    ends = {th.track.type: {e for _s, e in segment_thread(th, model.train_params_.exit_frames)} for th in threads}
+    res = model.recognize(pkg, "cam2", detection="exit", seed=0)
+    prims = res.layer("primitive")
+    assert prims
+    T = pkg.meta.frame_count
+    for ev in prims:
+        off = model.exit_offset_.get(f"{ev.label}/{ev.object}", 0)
+        assert any(ev.frame == min(max(e + off, 0), T - 1) or ev.frame == T - 1 for e in ends[ev.object]), ev
+    with pytest.raises(ValueError, match="detection"):
+        model.recognize(pkg, "cam2", detection="sometime")
+
+
+def test_top_down_start_prior_allows_only_predicted_primitives(model):
+    """Li et al. Fig. 1a: an object none of whose primitives the task layer predicts starts only the filler model."""
+    for typ in model.object_primitives_:
+        names = model.tables(typ).names
+        if BACKGROUND not in names:
+            continue
+        predicted = model.tasks_.predict_next([], skip=1)
+        prior, _ = model.segment_prior(typ, "enter", [], True, 1)
+        for n, p in zip(names, prior):
+            if n != BACKGROUND and reported_symbol(n) not in predicted:
+                assert p == 0.0
+        assert prior.sum() == pytest.approx(1.0)

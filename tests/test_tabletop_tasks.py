@@ -57,8 +57,18 @@ def test_empty_sequence_is_rejected(layer):
 
 
 def test_top_down_prediction(layer):
-    assert layer.predict_next([]) == {"take/cup"}
-    assert layer.predict_next(["take/cup"]) == {"water/plant", "put/cup"}
+    assert layer.predict_next([], skip=0) == {"take/cup"}
+    assert layer.predict_next(["take/cup"], skip=0) == {"water/plant", "put/cup"}
+
+
+def test_top_down_prediction_tolerates_a_missed_primitive(layer):
+    # after take cup, put cup: a missed "take tea" must not lock the prediction on it
+    nxt = layer.predict_next(["take/cup", "put/cup"], skip=1)
+    assert {"take/tea", "take/milk", "take/sugar", "pour/cup"} <= nxt
+    assert "put/cup" not in nxt and "water/plant" not in nxt
+    assert layer.predict_next([], skip=1) == {"take/cup", "water/plant", "put/cup"}
+    with pytest.raises(ValueError, match="skip"):
+        layer.predict_next([], skip=-1)
 
 
 def test_round_trip_and_errors(layer):

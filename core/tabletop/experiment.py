@@ -5,8 +5,9 @@ Protocol (``actrec experiment tabletop [--data D] [--seed 1] [--quick]``):
 - primitives (III-A): person-specific models, trained on camera 2 only, on
   the sequences whose objects stand at the canonical place (the simulator's
   ``manifest.json`` marks them ``canonical_layout``); tested on all four
-  cameras of that person's other sequences, with and without scaling (and,
-  with scaling, with the top-down path of the task layer switched on);
+  cameras of that person's other sequences, with and without scaling, both
+  with the task layer's top-down path (Li et al. Fig. 1a), and with scaling
+  but bottom-up only (the top-down path switched off);
 - tasks (III-B): the task models are trained on the primitive sequences
   *detected* from camera 2 (the canonical sequences and the even
   repetitions) and tested on the sequences detected from the other three
@@ -35,9 +36,9 @@ from .recognizer import TabletopRecognizer, primitive_symbol
 
 TRAIN_CAMERA = "cam2"
 CONDITIONS = {  # name -> run parameters
-    "scaling": {"scaling": True},
-    "no_scaling": {"scaling": False},
-    "scaling_top_down": {"scaling": True, "top_down": True},
+    "scaling": {"scaling": True, "top_down": True},
+    "no_scaling": {"scaling": False, "top_down": True},
+    "scaling_bottom_up": {"scaling": True, "top_down": False},
 }
 
 
@@ -204,7 +205,7 @@ def _plots(out_dir: Path, reports: dict[str, Any]) -> None:
 
 
 def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
-    s, n, td = reports["scaling"], reports["no_scaling"], reports["scaling_top_down"]
+    s, n, td = reports["scaling"], reports["no_scaling"], reports["scaling_bottom_up"]
     cmd = "actrec experiment tabletop --seed {}{}{}".format(meta["seed"], " --quick" if meta["quick"] else "", "")
     L: list[str] = []
     L.append("# Li et al. 2007 reproduced: TABLETOP primitive and task recognition")
@@ -221,7 +222,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("")
     L.append("## Table II: primitive error rate (PER, %)")
     L.append("")
-    L.append("| primitive | truth (ours) | PER ours | PER ours, no scale | PER ours, top-down | truth (paper) | PER paper | PER paper, no scale |")
+    L.append("| primitive | truth (ours) | PER ours | PER ours, no scale | PER ours, bottom-up only | truth (paper) | PER paper | PER paper, no scale |")
     L.append("|---|---|---|---|---|---|---|---|")
     names = sorted(set(s["primitives"]["per_primitive"]) | set(PAPER_TABLE2))
     for name in names:
@@ -242,7 +243,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("")
     L.append("![error types](tabletop_error_types.png)")
     L.append("")
-    L.append("| error type | with scaling | without scaling | with scaling, top-down |")
+    L.append("| error type | with scaling | without scaling | with scaling, bottom-up only |")
     L.append("|---|---|---|---|")
     for t in ("substitution", "insertion", "deletion"):
         L.append(f"| {t} | {s['primitives']['per_type'][t]['count']} ({_pct(s['primitives']['per_type'][t]['rate'])}%) | "
@@ -253,7 +254,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("")
     L.append("![per camera](tabletop_per_camera.png)")
     L.append("")
-    L.append("| camera | with scaling | without scaling | with scaling, top-down |")
+    L.append("| camera | with scaling | without scaling | with scaling, bottom-up only |")
     L.append("|---|---|---|---|")
     for cam in sorted(s["primitives"]["per_camera"]):
         L.append(f"| {cam} | {_pct(s['primitives']['per_camera'][cam]['per'])} | {_pct(n['primitives']['per_camera'].get(cam, {}).get('per'))} | "
@@ -267,7 +268,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
              "tested on the sequences detected from cameras 1, 3 and 4 of the odd repetitions (each sequence x camera is one decision; "
              "a rejection counts as an error).")
     L.append("")
-    L.append("| task | num (ours) | ER ours | ER ours, no scale | ER ours, top-down | rejected (ours) | num (paper) | ER paper | ER paper, no scale |")
+    L.append("| task | num (ours) | ER ours | ER ours, no scale | ER ours, bottom-up only | rejected (ours) | num (paper) | ER paper | ER paper, no scale |")
     L.append("|---|---|---|---|---|---|---|---|---|")
     for task in sorted(set(s["tasks"]["per_task"]) | set(PAPER_TABLE3)):
         a = s["tasks"]["per_task"].get(task, {})

@@ -29,8 +29,9 @@ tasks come from the training labels.
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Iterator, Mapping, Optional
 
 import numpy as np
@@ -122,6 +123,11 @@ class TrainParams:
         return out
 
 
+#: when a primitive's detection is stamped (see TabletopRecognizer._calibrate_detection)
+DETECTION_RULES = ("first", "peak", "last", "exit")
+#: the training view replayed as if seen by views that scale (d, v) like the ends of Li et al.'s theta range
+CALIBRATION_STRETCH = (0.85, 1.0, 1.15)
+
 RUN_DEFAULTS: dict[str, Any] = {
     "N": 1000,
     "M": 50,
@@ -130,14 +136,16 @@ RUN_DEFAULTS: dict[str, Any] = {
     "theta_high": 1.2,
     "sigma_theta": 0.1,
     "scaling": True,
-    "top_down": False,
+    "top_down": True,  # Li et al. Fig. 1a: the task layer's prediction restricts which primitives particles start
+    "top_down_skip": 1,  # the top-down prediction tolerates this many missed primitives
     "seed": 0,
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
-    "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold
+    "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold; "exit": detected as by "peak", stamped at the hand's exit from the vicinity plus the learned offset
     "nms_frames": 8,
     "start_spread": 0.5,  # > 0: particles of a segment's first frame may start in the first share of a model's states
     "restart_spread": 0.25,  # > 0: restarts later in a segment may also start in the first share of a model's states
     "follow_exit": True,  # the filter also sees the frames while the segment's end is not yet confirmed (hand outside < exit_frames)
+    "view_stretch": 1.0,  # calibration only: d and v multiplied as by another view (1: as observed)
     "fit_check": "background",  # "background": a primitive is reported only if its HMM explains the frames before it at least as well as the filler; "floor": as well as its learned floor; "off"
 }
 
@@ -154,6 +162,8 @@ class TrainingData:
     unmatched: list[str]  # label ids without a pre-segment near their time stamp
     # (object type, segment start kind) -> model name -> number of training segments
     start_counts: dict[tuple[str, str], dict[str, int]]
+    # reported primitive -> (label end frame - last frame of the hand inside its pre-segment) per training label
+    exit_offsets: dict[str, list[int]] = field(default_factory=dict)
 
 
 def learn_radius_rules(samples: list[tuple[SequencePackage, Annotations]], camera: str, tp: TrainParams) -> dict[str, str]:
@@ -301,6 +311,7 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
     unmatched: list[str] = []
     start_counts: dict[tuple[str, str], dict[str, int]] = {}
     seg_lists: list[tuple[tuple[str, str], set[str]]] = []
+    exit_offsets: dict[str, list[int]] = {}
     for pkg, ann in samples:
         _hand, threads = package_threads(pkg, camera, tp.beta, radius_rules or tp.radius_rule, axis_scale, vertical_floor)
         segs = [segment_thread(th, tp.exit_frames) for th in threads]
@@ -337,6 +348,7 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
                 unmatched.append(lab.id)
                 continue
             name = primitive_symbol(lab.label, lab.object)
+            exit_offsets.setdefault(name, []).append(int(lab.end_frame - e))
             carrying = threads[i].carrying
             ctx = CONTEXTS[int(carrying is not None and bool(carrying[min(lab.end_frame, len(carrying) - 1)]))]
             prims.setdefault(name + VARIANT + ctx, []).append((x, y))
@@ -377,7 +389,7 @@ def extract_training_data(samples: list[tuple[SequencePackage, Annotations]], ca
         counts = start_counts.setdefault(key, {})
         for name in {rename.get(n, n) for n in names}:
             counts[name] = counts.get(name, 0) + 1
-    return TrainingData(dict(sorted(merged.items())), background, unmatched, start_counts)
+    return TrainingData(dict(sorted(merged.items())), background, unmatched, start_counts, exit_offsets)
 
 
 def _task_sequences(samples: list[tuple[SequencePackage, Annotations]]) -> dict[str, list[list[str]]]:
@@ -419,6 +431,8 @@ class TabletopRecognizer(Recognizer):
         self.axis_scale_ = {k: (float(v[0]), float(v[1])) for k, v in (axis_scale or {}).items()}
         self.start_prior_ = {t: {k: dict(c) for k, c in kinds.items()} for t, kinds in (start_prior or {}).items()}
         self.detection_rule_: dict[str, str] = {}
+        # reported primitive -> frames from the hand's last frame inside the pre-segment to the label (median over training)
+        self.exit_offset_: dict[str, int] = {}
         self.radius_rules_: dict[str, str] = {}  # object type -> radius rule (radius_rule="learn")
         self.fit_floor_: dict[str, float] = {}  # model -> floor of the per-frame log-likelihood (learn_fit_floors)
         self.fit_window_: dict[str, int] = {}  # model -> frames of the window checked (median training length)
@@ -500,32 +514,55 @@ class TabletopRecognizer(Recognizer):
         rec.vertical_floor_ = dict(vertical_floor)
         rec.radius_rules_ = dict(radius_rules)
         rec.fit_floor_, rec.fit_window_ = learn_fit_floors(hmms, data.primitives, tp.fit_floor_quantile)
+        rec.exit_offset_ = {k: int(round(float(np.median(v)))) for k, v in sorted(data.exit_offsets.items()) if v}
         if tp.calibrate_detection:
             rec.detection_rule_ = rec._calibrate_detection(samples, camera)
             rec.info_["detection_rule"] = dict(rec.detection_rule_)
         return rec
 
     def _calibrate_detection(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> dict[str, str]:
-        """Per primitive, the detection rule ("first" crossing or segment "peak") with the lower PER on the training view.
+        """Per primitive, the detection rule with the lowest PER on the training view.
 
-        A short model (a put) completes as soon as it starts and its Pend
-        keeps rising while the hand withdraws: its first crossing is the
-        better time stamp; a long one (a pour) crosses early while its
-        particles race ahead and peaks at its true end.
+        "first" crossing, segment "peak", "last" frame of the peak's run, or
+        "exit": the primitive is detected as by "peak", but its time stamp is
+        the hand's last frame inside the vicinity plus the median offset of
+        the training labels to it.  A short model (a put) completes as soon
+        as it starts and its Pend keeps rising while the hand withdraws: its
+        first crossing is the better time stamp; a long one (a pour) crosses
+        early while its particles race ahead, and the hand hovers above the
+        cup with no observable sign of the tilting wrist until it leaves.
+        The rule is chosen on the training view replayed three times: as
+        seen, and with every hand-object offset stretched by 0.85 and 1.15
+        (how another view distorts (d, v), the range the paper's theta
+        absorbs), since the test views are not the training view.
+        Among rules with equally many errors the one whose correct time
+        stamps lie nearest the labels wins: its margin to the tolerance
+        window is what carries over to the other views.
         """
-        from ..evaluation import primitive_name, score_primitives
+        from ..evaluation import match_primitives, primitive_name
 
-        per_rule = {}
-        for rule in ("first", "peak", "last"):
-            pairs = [(self.recognize(pkg, camera, detection=rule, seed=self.train_params_.seed), ann) for pkg, ann in samples]
-            per_rule[rule] = score_primitives(pairs)["per_primitive"]
+        cost: dict[str, dict[str, int]] = {r: {} for r in DETECTION_RULES}
+        offsets: dict[str, dict[str, list[int]]] = {r: {} for r in DETECTION_RULES}
+        for rule, stretch in itertools.product(DETECTION_RULES, CALIBRATION_STRETCH):
+            for pkg, ann in samples:
+                res = self.recognize(pkg, camera, detection=rule, seed=self.train_params_.seed, view_stretch=stretch)
+                m = match_primitives(ann.layer("primitive"), res.layer("primitive"))
+                for lab, ev in m.correct:
+                    offsets[rule].setdefault(primitive_name(lab.label, lab.object), []).append(abs(int(ev.frame) - lab.end_frame))
+                for key in ([primitive_name(l.label, l.object) for l in m.deletion] + [primitive_name(l.label, l.object) for l, _ in m.substitution]
+                            + [primitive_name(e.label, e.object) for e in m.insertion]):
+                    cost[rule][key] = cost[rule].get(key, 0) + 1
         out = {}
         for names in self.object_primitives_.values():
             for name in names:
                 key = primitive_name(*split_symbol(name))  # all variants of a primitive share its rule
-                errs = {r: per_rule[r].get(key, {}) for r in per_rule}
-                cost = {r: e.get("substitution", 0) + e.get("insertion", 0) + e.get("deletion", 0) for r, e in errs.items()}
-                out[name] = min(("first", "peak", "last"), key=lambda r: cost[r])  # ties: the paper's first crossing
+
+                def rank(r: str) -> tuple[int, float]:
+                    # fewest errors; among equals the time stamps nearest the labels (margin for other views)
+                    off = offsets[r].get(key, [])
+                    return cost[r].get(key, 0), float(np.mean(off)) if off else math.inf
+
+                out[name] = min(DETECTION_RULES, key=rank)  # full ties: the paper's first crossing
         return out
 
     def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
@@ -548,6 +585,7 @@ class TabletopRecognizer(Recognizer):
             "axis_scale": {k: list(v) for k, v in self.axis_scale_.items()},
             "start_prior": self.start_prior_,
             "detection_rule": self.detection_rule_,
+            "exit_offset": self.exit_offset_,
             "vertical_floor": self.vertical_floor_,
             "fit_floor": self.fit_floor_,
             "radius_rules": self.radius_rules_,
@@ -570,9 +608,10 @@ class TabletopRecognizer(Recognizer):
         rec = cls(hmms, dict(data["object_primitives"]), str(data["camera"]), tp, tasks, bool(data.get("background", False)), data.get("info"),
                   {k: tuple(v) for k, v in dict(data.get("axis_scale") or {}).items()}, data.get("start_prior"))
         rule = dict(data.get("detection_rule") or {})
-        if any(v not in ("first", "peak", "last") for v in rule.values()):
-            raise ValueError("detection_rule values must be 'first', 'peak' or 'last'")
+        if any(v not in DETECTION_RULES for v in rule.values()):
+            raise ValueError(f"detection_rule values must be one of {', '.join(DETECTION_RULES)}")
         rec.detection_rule_ = rule
+        rec.exit_offset_ = {str(k): int(v) for k, v in dict(data.get("exit_offset") or {}).items()}
         rec.vertical_floor_ = {str(k): float(v) for k, v in dict(data.get("vertical_floor") or {}).items()}
         rec.radius_rules_ = {str(k): str(v) for k, v in dict(data.get("radius_rules") or {}).items()}
         rec.fit_floor_ = {str(k): float(v) for k, v in dict(data.get("fit_floor") or {}).items()}
@@ -613,7 +652,7 @@ class TabletopRecognizer(Recognizer):
         fp.validate()
         return fp, p
 
-    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool) -> tuple[np.ndarray, np.ndarray]:
+    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool, top_down_skip: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """The probabilities with which particles start each model of an object's filter in a new segment:
         ``(first frame, later restarts)``.
 
@@ -627,8 +666,10 @@ class TabletopRecognizer(Recognizer):
           (Drawing later restarts uniformly among the allowed models was
           tried: more insertions.)  Uniform without training counts.
         - Top-down path (Li et al. Fig. 1a, ``top_down=True``): primitives the
-          task layer does not predict next get probability 0; when it
-          predicts none of this object's primitives, all stay possible.
+          task layer does not predict next get probability 0 (the prediction
+          tolerates ``top_down_skip`` missed primitives); when it predicts
+          none of this object's primitives, only the filler model starts
+          (without one, all stay possible).
         """
         names = self.tables(obj_type).names
         counts = self.start_prior_.get(obj_type, {}).get(kind)
@@ -652,8 +693,10 @@ class TabletopRecognizer(Recognizer):
         else:
             prior = np.ones(len(names))
         if top_down and self.tasks_ is not None:
-            predicted = self.tasks_.predict_next(detected)
-            if any(reported_symbol(n) in predicted for n in names if n != BACKGROUND):
+            predicted = self.tasks_.predict_next(detected, skip=int(top_down_skip))
+            is_bg = np.array([n == BACKGROUND for n in names])
+            if predicted and (is_bg.any() or any(reported_symbol(n) in predicted for n in names if n != BACKGROUND)):
+                # nothing of this object predicted: with a filler model only the filler may start (a pass-by)
                 mask = np.array([n == BACKGROUND or reported_symbol(n) in predicted for n in names], dtype=float)
                 # the learned start prior and the prediction may disagree: then the prediction alone decides
                 prior = prior * mask if np.sum(prior * mask) > 0 else mask
@@ -691,31 +734,44 @@ class TabletopRecognizer(Recognizer):
         max_per_segment = int(p["max_per_segment"])
         follow_exit = bool(p["follow_exit"])
         hand, threads = self.threads(package, camera)
+        stretch = float(p["view_stretch"])
+        if not 0.5 <= stretch <= 2.0:
+            raise ValueError(f"view_stretch must be in [0.5, 2], got {stretch}")
+        if stretch != 1.0:
+            for th in threads:
+                # as if the view showed every hand-object offset `stretch` times larger relative to the vicinity
+                th.d, th.v = th.d * stretch, th.v * stretch
+                th.inside = th.valid & (th.d <= 1.0)
         T = package.meta.frame_count
         symbols = [observation_symbols(th, self.train_params_.presence_symbol, self.train_params_.carry_symbol) for th in threads]
-        seg_of, seg_start = [], []
+        seg_of, seg_start, seg_last_inside = [], [], []
         for th in threads:
             lab = np.full(T, -1, dtype=np.int64)
             first = np.full(T, -1, dtype=np.int64)
+            last_in = np.full(T, -1, dtype=np.int64)
             segs = segment_thread(th, self.train_params_.exit_frames)
             for k, (s, e) in enumerate(segs):
+                last_in[s : e + 1] = e
                 if follow_exit:
                     # until the hand has been outside for exit_frames frames the segment is not known to have ended
                     nxt = segs[k + 1][0] if k + 1 < len(segs) else T
                     e = min(e + self.train_params_.exit_frames - 1, nxt - 1, T - 1)
                 lab[s : e + 1] = k
                 first[s : e + 1] = s
+                last_in[s : e + 1] = last_in[s]
             seg_of.append(lab)
             seg_start.append(first)
+            seg_last_inside.append(last_in)
         filters: dict[int, ParticleFilter] = {}
         fired: dict[int, set[str]] = {}
         peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
         peak_runs: dict[int, dict[str, tuple[float, int, int]]] = {}  # thread -> model -> (best Pend, its frame, end of its run)
+        exit_rule: dict[int, set[str]] = {}  # thread -> primitives of the open segment stamped at the hand's exit
         pending: dict[int, list[Event]] = {}  # frame at which they become final -> events
         detected: list[str] = []
         mode = str(p["detection"])
-        if mode not in ("auto", "peak", "first", "last"):
-            raise ValueError(f"detection must be 'auto', 'peak', 'first' or 'last', got {mode!r}")
+        if mode not in ("auto",) + DETECTION_RULES:
+            raise ValueError(f"detection must be 'auto' or one of {', '.join(DETECTION_RULES)}, got {mode!r}")
 
         def rule_of(name: str) -> str:
             return self.detection_rule_.get(name, "peak") if mode == "auto" else mode
@@ -771,10 +827,11 @@ class TabletopRecognizer(Recognizer):
                     filters[i] = ParticleFilter(self.tables(typ), fp, rng)
                 pf = filters[i]
                 if new_segment:
-                    pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"])))
+                    pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"]), int(p["top_down_skip"])))
                     fired[i] = set()
                     peaks[i] = {}
                     peak_runs[i] = {}
+                    exit_rule[i] = set()
                 segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
                 if th.valid[t]:
                     pend = pf.step(th.continuous[t], int(symbols[i][t]))
@@ -788,14 +845,16 @@ class TabletopRecognizer(Recognizer):
                         trace.pend[key] = max(trace.pend.get(key, 0.0), float(pend[k]))  # variants: the best one
                         rep = reported_symbol(name)
                         rule = rule_of(name)
-                        if rule in ("peak", "last") and pend[k] > fp.threshold:
+                        if rule in ("peak", "last", "exit") and pend[k] > fp.threshold:
                             v0, f0, run_end = peak_runs[i].get(rep, (0.0, -1, -1))
                             if pend[k] > v0:
                                 v0, f0 = float(pend[k]), t
                             if f0 == t or (run_end == t - 1 and run_end >= f0):
                                 run_end = t  # still in the run of frames above the threshold that holds the peak
                             peak_runs[i][rep] = (v0, f0, run_end)
-                            peaks[i][rep] = (v0, f0 if rule == "peak" else run_end)
+                            peaks[i][rep] = (v0, run_end if rule == "last" else f0)
+                            if rule == "exit":
+                                exit_rule[i].add(rep)
                         elif pend[k] > best_v and rep not in fired[i] and fits(rep, i, t):
                             best_k, best_v = k, float(pend[k])
                     if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
@@ -806,7 +865,11 @@ class TabletopRecognizer(Recognizer):
                     # the segment is known to have ended once the hand has been outside for exit_frames frames
                     final = min(T - 1, t + exit_lag)
                     confirmed = {n: vf for n, vf in peaks[i].items() if fits(n, i, vf[1])}
-                    pending.setdefault(final, []).extend(self._event(n, f, v) for n, (v, f) in self._suppress(confirmed, nms, max_per_segment))
+                    for n in exit_rule[i] & set(confirmed):
+                        stamp = int(seg_last_inside[i][t]) + self.exit_offset_.get(n, 0)
+                        confirmed[n] = (confirmed[n][0], int(np.clip(stamp, seg_start[i][t], T - 1)))
+                    for n, (v, f) in self._suppress(confirmed, nms, max_per_segment):
+                        pending.setdefault(max(final, f), []).append(self._event(n, f, v))
             for ev in sorted(pending.pop(t, []), key=lambda e: e.frame or 0):
                 trace.events.append(ev)
                 detected.append(primitive_symbol(ev.label or "", ev.object or ""))

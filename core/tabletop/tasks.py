@@ -167,18 +167,27 @@ class TaskLayer:
         i = int(np.argmax(masked))
         return self.tasks[i], float(s[i])
 
-    def predict_next(self, seq: Sequence[str]) -> set[str]:
+    def predict_next(self, seq: Sequence[str], skip: int = 1) -> set[str]:
         """The primitives some task's training data showed next (the paper's top-down prediction).
 
         After an empty sequence: the observed first primitives; after the last
-        detected primitive: its observed successors in any task.  Empty set
-        when the data never showed anything after it (the caller then allows all).
+        detected primitive: its observed successors in any task.  ``skip``
+        (our addition): also what may follow up to that many primitives the
+        detector missed, so that one deletion does not lock the prediction
+        onto a primitive that already happened.  Empty set when the data never
+        showed anything after it (the caller then allows all).
         """
+        if skip < 0:
+            raise ValueError(f"skip must be >= 0, got {skip}")
         code = self.encode(seq)
         if not code:
             mask = np.any([m.start_support for m in self.models], axis=0)
         else:
             mask = np.any([m.support[code[-1]] for m in self.models], axis=0)
+        step = mask.copy()
+        for _ in range(skip):
+            step = np.any([m.support[step].any(axis=0) for m in self.models], axis=0) if step.any() else step
+            mask = mask | step
         return {self.symbols[i] for i in np.flatnonzero(mask)}
 
     def to_dict(self) -> dict[str, Any]:
