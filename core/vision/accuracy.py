@@ -97,7 +97,7 @@ def _transitions(present: np.ndarray) -> list[tuple[int, bool]]:
 
 
 def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9,
-                    sift_every: int = 15, generic: bool = False) -> dict[str, dict[str, float]]:
+                    sift_every: int = 15, generic: bool = False, fuse: bool = True) -> dict[str, dict[str, float]]:
     """Objects from templates (SIFT on the static scene + presence tracking) against the simulator's objects.csv.
 
     Per camera: the share of object-frames (rows of the sim's objects.csv)
@@ -107,16 +107,20 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
     templates are the view templates the simulator writes
     (``templates/<camera>/<type>.png``, cropped from a calibration frame of
     each camera), with ``generic`` the frontal renders ``templates/<type>.png``.
+    With ``fuse`` the cameras' objects are corrected across the calibrated
+    views as the pipeline does (:func:`core.vision.objects.fuse_camera_views`).
     """
     from ..sim import tabletop as tt
     from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, template_image, view_templates
     from .hand_tracker import HandTracker, scene_sample_frames
-    from .objects import ObjectPresenceTracker, camera_recognizer
+    from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views
     from .skin import AdaptiveSkinModel, median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
     views = None if generic else view_templates(sim.texture_seed, sim.cameras, sim.person)
     out = {}
+    all_rows, speed = [], {}
+    n = min(frames, sim.frame_count)
     for cam in sim.cameras:
         if views is None:
             rec = camera_recognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
@@ -132,7 +136,12 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
             t0 = time.perf_counter()
             presence.step(fr, tracker.hand_mask())
             t_objects += time.perf_counter() - t0
-        rows = presence.rows()
+        all_rows.extend(presence.rows())
+        speed[cam] = n / max(t_objects, 1e-9)
+    if fuse:
+        all_rows = fuse_camera_views(all_rows, sim.cameras)
+    for cam in sim.cameras:
+        rows = [r for r in all_rows if r.camera == cam]
         truth = sim.objects.for_camera(cam)
         keep = truth.frame < n
         t_frame, t_type, t_xy = truth.frame[keep], truth.type[keep], truth.xywh[keep, :2]
@@ -164,7 +173,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
                                   + (f"{min(near, key=abs):+d}" if near else "none"))
         out[cam] = {"object_frames": int(keep.sum()), "found": found, "found_share": found / max(int(keep.sum()), 1),
                     "false_rows": int((~used).sum()), "events": events, "events_on_time": on_time, "event_misses": misses,
-                    "objects_frames_per_s": n / max(t_objects, 1e-9)}
+                    "objects_frames_per_s": speed[cam]}
     return out
 
 
@@ -272,6 +281,7 @@ def main(argv=None) -> int:
     o.add_argument("--frames", type=int, default=10**9)
     o.add_argument("--sift-every", type=int, default=15)
     o.add_argument("--generic", action="store_true", help="the generic frontal templates instead of the view templates")
+    o.add_argument("--no-fuse", action="store_true", help="each camera on its own (no correction across the calibrated views)")
     l = sub.add_parser("limb")
     l.add_argument("person")
     l.add_argument("--seed", type=int, default=5)
@@ -307,7 +317,7 @@ def main(argv=None) -> int:
               f"kept {100 * np.mean(e <= 8):.1f} %  > 20 px {100 * np.mean(np.isfinite(e) & (e > 20)):.1f} %  "
               f"untracked {100 * np.mean(~np.isfinite(e)):.1f} %")
     elif a.what == "objects":
-        res = object_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, a.sift_every, a.generic)
+        res = object_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, a.sift_every, a.generic, not a.no_fuse)
         for cam, r in res.items():
             print(f"{cam}: object-frames {r['object_frames']}  found within 5 px {r['found']} ({100 * r['found_share']:.1f} %)  "
                   f"false rows {r['false_rows']}  events on time {r['events_on_time']}/{r['events']}  "

@@ -702,3 +702,174 @@ class ObjectPresenceTracker:
             for oid, (x, y, w, h) in sorted(self.present[f].items()):
                 out.append(ObjectRow(f, self.camera, oid, types[oid], float(x), float(y), float(w), float(h)))
         return out
+
+
+# ---------------------------------------------------------------------------
+# all cameras together: the objects stand on the table top (z = 0)
+# ---------------------------------------------------------------------------
+
+_RING = np.stack([np.cos(np.linspace(0, 2 * np.pi, 16, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 16, endpoint=False))], 1)
+
+
+def upright_box(cam, base_xy: np.ndarray, radius: float, height: float) -> np.ndarray:
+    """Image box (x, y, w, h) of an upright cylinder of ``radius`` and ``height`` standing at ``base_xy`` on z = 0.
+
+    The box of the projected base and top outlines: the convention of ``objects.csv`` boxes.
+    """
+    ring = np.c_[base_xy[0] + radius * _RING[:, 0], base_xy[1] + radius * _RING[:, 1]]
+    pts = np.concatenate([np.c_[ring, np.zeros(len(ring))], np.c_[ring, np.full(len(ring), height)]])
+    uv = cam.project(pts)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    return np.r_[(lo + hi) / 2, hi - lo]
+
+
+def _fit_upright(cams: list, boxes: np.ndarray, init: Optional[np.ndarray] = None) -> tuple[np.ndarray, float]:
+    """(base x, base y, radius, height) whose boxes best match ``boxes`` (n, 4) in ``cams``; and the RMS residual in px."""
+    from scipy.optimize import least_squares
+
+    if init is None:
+        cam, (x, y, w, h) = cams[0], boxes[0]
+        foot = cam.backproject_to_plane(np.array([x, y + h / 2]))
+        depth = float(cam.depth(foot))
+        r = max(w * depth / (2 * cam.K[0, 0]), 0.005)
+        away = foot[:2] - cam.centre[:2]
+        away /= max(float(np.linalg.norm(away)), 1e-9)
+        init = np.r_[foot[:2] + r * away, r, max(h * depth / cam.K[1, 1], 0.01)]
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        out = np.concatenate([upright_box(c, p[:2], p[2], p[3]) - b for c, b in zip(cams, boxes)])
+        return np.nan_to_num(out, nan=1e3)
+
+    sol = least_squares(residual, init, bounds=([-np.inf, -np.inf, 0.003, 0.005], [np.inf, np.inf, 0.5, 1.5]), x_scale=[0.05, 0.05, 0.02, 0.05])
+    return sol.x, float(np.sqrt(np.mean(sol.fun ** 2)))
+
+
+@dataclass
+class _Placement:
+    """One camera's object instance at one rest pose: its frames and box, and where it stands on the table."""
+
+    camera: str
+    id: str
+    type: str
+    frames: np.ndarray
+    xywh: np.ndarray
+    upright: np.ndarray = None  # base x, base y, radius, height (metres), from this view's box alone
+
+
+def _placements(rows: list[ObjectRow]) -> list[_Placement]:
+    by_id: dict[tuple[str, str], list[ObjectRow]] = {}
+    for r in rows:
+        by_id.setdefault((r.camera, r.object), []).append(r)
+    out = []
+    for (cam, oid), rs in by_id.items():
+        rs.sort(key=lambda r: r.frame)
+        start = 0
+        for k in range(1, len(rs) + 1):
+            if k == len(rs) or rs[k].frame != rs[k - 1].frame + 1 or (rs[k].x, rs[k].y, rs[k].w, rs[k].h) != (rs[start].x, rs[start].y, rs[start].w, rs[start].h):
+                r0 = rs[start]
+                out.append(_Placement(cam, oid, r0.type, np.array([r.frame for r in rs[start:k]]), np.array([r0.x, r0.y, r0.w, r0.h])))
+                start = k
+    return out
+
+
+def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: float = 0.05, min_overlap: float = 0.5,
+                      max_residual_px: float = 3.0, size_tolerance: float = 0.3) -> list[ObjectRow]:
+    """The cameras' objects corrected across the calibrated views (objects stand on the table top, z = 0).
+
+    Each camera's rest placements (an instance at one pose over a run of
+    frames) are lifted to the table: the upright cylinder (base position,
+    radius, height) whose projected box matches the placement's box (one
+    view determines it: the box's foot lies on the table).
+
+    1. Placements of one type from different cameras whose bases lie within
+       ``max_distance_m`` and whose frames overlap by ``min_overlap`` of the
+       shorter are one object; its cylinder is fitted to all their boxes
+       (kept if the RMS box residual is at most ``max_residual_px``).  These
+       objects, seen in two or more views, give each type its size.
+    2. A placement seen in one view only whose radius or height differs from
+       its type's size by more than ``size_tolerance`` (relative) is a
+       look-alike patch (on the wall, on another object) and is dropped.
+    3. Every object (seen in two or more views, or in one with its type's
+       size) is added to the views that miss it -- hidden behind another
+       object there, or not recognised -- as its projected box on the frames
+       at least half of its views have it, unless such a view has a placement
+       of the type elsewhere at that time that also has the type's size (then
+       the views disagree and each keeps its own).  A single-view placement of
+       the type at that time with another size is replaced.
+
+    Without a multi-view object of a type its placements stay as they are.
+    ``cameras``: {camera id: :class:`core.geometry.Camera`} with extrinsics.
+    """
+    places = _placements(rows)
+    for p in places:
+        p.upright, _ = _fit_upright([cameras[p.camera]], p.xywh[None])
+    groups: list[list[_Placement]] = []
+    for p in sorted(places, key=lambda p: -len(p.frames)):
+        home = None
+        for grp in groups:
+            if grp[0].type != p.type or any(q.camera == p.camera for q in grp):
+                continue
+            base = np.median([q.upright[:2] for q in grp], axis=0)
+            common = len(np.intersect1d(p.frames, grp[0].frames))
+            if np.linalg.norm(p.upright[:2] - base) <= max_distance_m and common >= min_overlap * min(len(p.frames), len(grp[0].frames)):
+                home = grp
+                break
+        if home is None:
+            groups.append([p])
+        else:
+            home.append(p)
+    # the objects seen in several views, fitted to all their boxes; their sizes per type
+    fitted: dict[int, np.ndarray] = {}
+    for k, grp in enumerate(groups):
+        if len(grp) >= 2:
+            upright, rms = _fit_upright([cameras[q.camera] for q in grp], np.stack([q.xywh for q in grp]),
+                                        np.median([q.upright for q in grp], axis=0))
+            if rms <= max_residual_px:
+                fitted[k] = upright
+    sizes: dict[str, np.ndarray] = {}
+    for k, upright in fitted.items():
+        sizes.setdefault(groups[k][0].type, []).append(upright[2:])
+    sizes = {t: np.median(v, axis=0) for t, v in sizes.items()}
+
+    def has_size(p: _Placement) -> bool:
+        ref = sizes.get(p.type)
+        return ref is None or bool(np.all(np.abs(p.upright[2:] / ref - 1.0) <= size_tolerance))
+
+    kept = {id(p) for k, grp in enumerate(groups) for p in grp if len(grp) >= 2 or has_size(p)}
+    for k, grp in enumerate(groups):
+        if len(grp) == 1 and has_size(grp[0]) and grp[0].type in sizes:
+            fitted[k] = grp[0].upright
+    added: list[tuple[str, str, np.ndarray, np.ndarray]] = []  # camera, type, frames, box
+    for k, upright in fitted.items():
+        grp = groups[k]
+        typ = grp[0].type
+        count: dict[int, int] = {}
+        for q in grp:
+            for f in q.frames:
+                count[int(f)] = count.get(int(f), 0) + 1
+        frames = np.array(sorted(f for f, c in count.items() if 2 * c >= len(grp)))
+        members = {q.camera for q in grp}
+        for cid, cam in cameras.items():
+            if cid in members:
+                continue
+            box = upright_box(cam, upright[:2], upright[2], upright[3])
+            if not np.all(np.isfinite(box)) or not cam.in_image(box[:2]):
+                continue
+            rivals = [p for p in places if p.camera == cid and p.type == typ and id(p) in kept
+                      and len(np.intersect1d(p.frames, frames)) and not any(p is q for q in grp)]
+            if rivals:  # this view has the type elsewhere at that time, with the type's size: the views disagree
+                continue
+            added.append((cid, typ, frames, box))
+    out = [r for p in places if id(p) in kept for r in _rows_of(p)]
+    for cid, typ, frames, box in added:
+        taken = {(r.object, r.frame) for r in out if r.camera == cid}
+        k = 1
+        while any((f"{typ}-{k}", int(f)) in taken for f in frames):
+            k += 1
+        out.extend(ObjectRow(int(f), cid, f"{typ}-{k}", typ, *(float(v) for v in box)) for f in frames)
+    out.sort(key=lambda r: (r.frame, r.camera, r.object))
+    return out
+
+
+def _rows_of(p: _Placement) -> list[ObjectRow]:
+    return [ObjectRow(int(f), p.camera, p.id, p.type, *(float(v) for v in p.xywh)) for f in p.frames]

@@ -4,7 +4,8 @@
   (:mod:`core.vision.hand_tracker`) -> ``hand2d.csv``; SIFT object
   recognition from the package's templates, per camera its view templates
   ``templates/<camera>/<type>.png`` or else ``templates/<type>.png``
-  (:mod:`core.vision.objects`) -> ``objects.csv``, unless the package
+  (:mod:`core.vision.objects`), corrected across calibrated views
+  (:func:`core.vision.objects.fuse_camera_views`) -> ``objects.csv``, unless the package
   brings its own ``objects.csv`` (the paper used labeled objects);
 - workcell (Hahn et al. 2): the hand-forearm model fitted to all calibrated
   views at once, two hypotheses, winner-takes-all (:mod:`core.vision.limb3d`)
@@ -31,7 +32,7 @@ from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePa
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
-from .objects import ObjectPresenceTracker, camera_recognizer, templates_for_camera
+from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views, templates_for_camera
 from .skin import AdaptiveSkinModel, median_scene
 
 TEMPLATES_DIR = "templates"
@@ -131,6 +132,9 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         hand_xy[cam.id] = np.where(np.isfinite(joint), joint, xy)
         if presence is not None:
             rows.extend(presence.rows())
+    if recognizers and len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras):
+        # calibrated views: objects found in several views fill the views where they are hidden or missed
+        rows = fuse_camera_views(rows, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras})
     objects = ObjectTable.from_rows(rows) if recognizers else None
     return HandTable(hand_xy), objects
 
