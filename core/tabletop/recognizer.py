@@ -766,6 +766,7 @@ class TabletopRecognizer(Recognizer):
         fired: dict[int, set[str]] = {}
         peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
         peak_runs: dict[int, dict[str, tuple[float, int, int]]] = {}  # thread -> model -> (best Pend, its frame, end of its run)
+        prior_seen: dict[int, int] = {}  # thread -> how many detections its current start prior has seen
         exit_rule: dict[int, set[str]] = {}  # thread -> primitives of the open segment stamped at the hand's exit
         pending: dict[int, list[Event]] = {}  # frame at which they become final -> events
         detected: list[str] = []
@@ -828,10 +829,15 @@ class TabletopRecognizer(Recognizer):
                 pf = filters[i]
                 if new_segment:
                     pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"]), int(p["top_down_skip"])))
+                    prior_seen[i] = len(detected)
                     fired[i] = set()
                     peaks[i] = {}
                     peak_runs[i] = {}
                     exit_rule[i] = set()
+                elif p["top_down"] and prior_seen.get(i) != len(detected):
+                    # the task layer's prediction moved on during this segment: later restarts follow it
+                    pf.set_restart_prior(self.segment_prior(typ, segment_start_kind(th.track, int(seg_start[i][t])), detected, True, int(p["top_down_skip"]))[1])
+                    prior_seen[i] = len(detected)
                 segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
                 if th.valid[t]:
                     pend = pf.step(th.continuous[t], int(symbols[i][t]))

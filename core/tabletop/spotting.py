@@ -198,6 +198,11 @@ class ParticleFilter:
         self.prior_cum = self._cum(prior)
         self.restart_cum = self.prior_cum if restart_prior is None else self._cum(restart_prior)
 
+    def set_restart_prior(self, restart_prior: Optional[np.ndarray]) -> None:
+        """Change which primitives later restarts draw, inside a running segment (the top-down
+        prediction changed: another object's primitive was detected meanwhile)."""
+        self.restart_cum = self.prior_cum if restart_prior is None else self._cum(restart_prior)
+
     def _cum(self, prior: Optional[np.ndarray]) -> np.ndarray:
         P = self.tables.n_models
         pr = np.full(P, 1.0 / P) if prior is None else np.asarray(prior, dtype=float)
