@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from core.vision.hand_tracker import HandTracker, HandTrackerConfig, TrackStatus, locate_hand, smooth_hand_track, track_hand
+from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, joined_hands, locate_hand,
+                                     smooth_hand_track, track_hand)
 from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
 W, H = 320, 240
@@ -237,3 +238,59 @@ def test_joint_path_keeps_the_hand_end_through_ambiguous_frames_and_fills_short_
     # a gap longer than smooth_fill_frames stays empty
     long_gap = {t: hyps for t, hyps in log.items() if not 20 <= t < 35}
     assert np.isnan(smooth_hand_track(long_gap, n, HandTrackerConfig())[20:35]).all()
+
+
+def _blob_geometries(mask: np.ndarray) -> tuple[list, "HandTrackerConfig"]:
+    cfg = HandTrackerConfig()
+    labels, blobs = find_blobs(mask, 20)
+    return [arm_geometry(labels, b, mask.shape, cfg) for b in blobs], cfg
+
+
+def test_an_arm_cut_at_the_wrist_is_joined_to_the_hand_beyond_it():
+    """Forearm piece, a gap (something in front of the wrist), the hand beyond it on the axis, and a blob off the axis."""
+    mask = np.zeros((H, W), np.uint8)
+    cv2.line(mask, (60, 100), (120, 100), 255, 12)
+    cv2.circle(mask, (140, 100), 7, 255, -1)
+    cv2.circle(mask, (118, 150), 7, 255, -1)
+    geoms, cfg = _blob_geometries(mask)
+    k = next(j for j, g in enumerate(geoms) if g.elongated)
+    arm = geoms[k]
+    wrist_end = int(np.argmax(arm.ends[:, 0]))
+    joined = joined_hands(arm, wrist_end, geoms, k, cfg)
+    assert len(joined) == 1 and np.linalg.norm(joined[0][0] - (140, 100)) < 1.5
+    assert joined_hands(arm, 1 - wrist_end, geoms, k, cfg) == []
+    tracker = HandTracker(W, H, cfg)
+    tracker._log_candidates(0, geoms)
+    hyps = tracker.candidate_log[0]
+    # the hand beyond, with the forearm's root, is a hypothesis; the cut end pays for something lying beyond it
+    assert any(np.linalg.norm(h[0] - (140, 100)) < 1.5 and h[1] is not None and h[1][0] < 80 for h in hyps)
+    cut = [h for h in hyps if h[1] is not None and np.allclose(h[0], arm.ends[wrist_end])]
+    assert len(cut) == 1 and cut[0][3] == cfg.truncated_end_cost
+
+
+def test_the_moving_one_of_two_hypotheses_is_preferred():
+    """Two skin blobs, one still, one moving: the still one's hypothesis pays the motion cost, and the joint path
+    takes the moving one through frames that are otherwise alike."""
+    bg = textured_background(11)
+    cfg = HandTrackerConfig()
+    tracker = HandTracker(W, H, cfg)
+    n = 8
+    for t in range(n):
+        img = bg.copy()
+        cv2.circle(img, (80, 120), 9, SKIN_BGR, -1)
+        cv2.circle(img, (200 + 3 * t, 120), 9, SKIN_BGR, -1)
+        tracker.step(img)
+    assert tracker.motion_share(np.array([203.0 + 3 * (n - 2), 120.0]), 10) > 0.15
+    assert tracker.motion_share(np.array([80.0, 120.0]), 10) == 0.0
+    mask = np.zeros((H, W), np.uint8)
+    cv2.circle(mask, (80, 120), 9, 255, -1)
+    cv2.circle(mask, (200 + 3 * (n - 1), 120), 9, 255, -1)
+    geoms, _ = _blob_geometries(mask)
+    tracker._log_candidates(n - 1, geoms)
+    costs = {int(round(h[0][0])): h[3] for h in tracker.candidate_log[n - 1]}
+    assert costs[80] == pytest.approx(cfg.motion_cost) and costs[200 + 3 * (n - 1)] == 0.0
+    # the joint path over frames with a still and a moving candidate, the still one costing more
+    log = {t: [(np.array([80.0, 120.0]), None, 250, cfg.motion_cost), (np.array([200.0 + 3 * t, 120.0]), None, 250, 0.0)]
+           for t in range(20)}
+    path = smooth_hand_track(log, 20, cfg)
+    assert np.allclose(path[:, 0], 200.0 + 3 * np.arange(20))

@@ -32,6 +32,11 @@ Per frame:
    :func:`smooth_hand_track` chooses the hand through the whole clip by
    Viterbi, so which end of the arm is the hand is decided per stretch of
    frames, not per frame.  :func:`track_hand` and the pipeline report it.
+   Two per-hypothesis costs help it where the bare forearm is skin too: an
+   arm cut at the wrist (something in front of it) also offers the piece
+   beyond its end as the hand (:func:`joined_hands`), and a hypothesis
+   that does not move while another one does pays for it (the operative
+   hand moves; the elbow, a still piece of the arm, the resting arm do not).
 
 Track states (``TrackStatus``), explicit in every frame's output:
 
@@ -121,6 +126,14 @@ class HandTrackerConfig:
     smooth_enter_cost: float = 6.0  # to start or end a stretch without a hand
     smooth_topology_cost: float = 2.0  # between an arm blob and a compact blob (the forearm appears or hides)
     smooth_top_cost: float = 1.0  # per frame in which the hand end is above the root end (the arm comes from the top)
+    join_radii: float = 4.0  # a blob this many hand half-widths beyond an arm's end continues that arm (cut at the wrist) ...
+    join_angle_deg: float = 50.0  # ... within this angle of the arm's axis
+    truncated_end_cost: float = 1.0  # joint path: per frame whose hand is an arm end with such a blob beyond it
+    motion_grey: int = 15  # change of a colour channel that counts as motion ...
+    motion_frames: int = 4  # ... over this many frames
+    motion_radii: float = 1.5  # a hypothesis' motion: share of recently changed pixels within this many hand half-widths ...
+    motion_min_share: float = 0.15  # ... compared (when the most moving one reaches this share) ...
+    motion_cost: float = 3.0  # ... at this cost per frame for no motion relative to the most moving hypothesis of the frame
     smooth_fill_frames: int = 10  # gaps of the joint path up to this long are interpolated (a hand hidden behind what it holds)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
@@ -235,6 +248,44 @@ def _initial_end(g: ArmGeometry, hint: Optional[np.ndarray], cfg: HandTrackerCon
     return int(dy > 0) if cfg.root_from_top else 0
 
 
+def joined_hands(g: ArmGeometry, i: int, geoms: list[ArmGeometry], own: int, cfg: HandTrackerConfig) -> list[tuple[np.ndarray, int, float]]:
+    """Hand points of the blobs that continue arm ``g`` beyond its end ``i`` (the arm cut at the wrist).
+
+    A blob continues the arm when its hand point -- its centroid, or for an
+    elongated blob the end farther from the arm's root -- lies beyond end
+    ``i`` along the arm's axis (within ``join_angle_deg`` of it) and at most
+    ``join_radii`` hand half-widths (the larger of the arm end's and the
+    blob's) from it.  Returns (hand point, blob area, its half-width) triples.
+    """
+    end, root = g.ends[i], g.ends[1 - i]
+    axis = end - root
+    length = float(np.linalg.norm(axis))
+    if length < 1e-6:
+        return []
+    axis = axis / length
+    cos_max = math.cos(math.radians(cfg.join_angle_deg))
+    out = []
+    for k, h in enumerate(geoms):
+        if k == own:
+            continue
+        if h.elongated:
+            far = int(np.linalg.norm(h.ends[1] - root) > np.linalg.norm(h.ends[0] - root))
+            p = h.ends[far]
+            near_pt = h.ends[1 - far]
+            r_h = h.end_radius[far]
+        else:
+            p = near_pt = h.centroid
+            r_h = h.half_width
+        v = p - end
+        d = float(np.linalg.norm(v))
+        if d < 1e-6 or float(v @ axis) < cos_max * d:
+            continue
+        if float(np.linalg.norm(near_pt - end)) > cfg.join_radii * max(g.end_radius[i], r_h, 1.0):
+            continue
+        out.append((p.copy(), h.blob.area, float(r_h)))
+    return out
+
+
 @dataclass
 class _Candidate:
     """A blob followed during the search, with its recent hand points (frame, xy)."""
@@ -271,6 +322,7 @@ class HandTracker:
                                       update_every=self.cfg.scene_update_every, initial=scene)
         self._grey: Optional[np.ndarray] = None
         self._still_age = np.zeros((self.height, self.width), np.uint8)  # frames each pixel has not changed
+        self._recent: deque = deque(maxlen=self.cfg.motion_frames + 1)  # the last frames, for the motion of hypotheses
         area = self.width * self.height
         self.min_area = max(4, int(self.cfg.min_blob_frac * area))
         self.max_area = int(self.cfg.max_blob_frac * area)
@@ -361,6 +413,7 @@ class HandTracker:
                              f"tracker expects {self.width}x{self.height}")
         self.frame += 1
         self.scene.observe(frame_bgr)
+        self._recent.append(frame_bgr.copy())
         self._assigned = None
         if self.kf is None:
             self._buffer.append((self.frame, frame_bgr.copy(), self.scene.gain.copy()))
@@ -392,16 +445,37 @@ class HandTracker:
             self._run_backfill()
         self._buffer = []
 
-    def _log_candidates(self, frame: int, geoms: list[ArmGeometry]) -> None:
-        """Both hand/root assignments of each elongated blob, the centroid of each compact one."""
-        hyps: list[tuple[np.ndarray, Optional[np.ndarray], int]] = []
-        for g in geoms:
+    def _log_candidates(self, frame: int, geoms: list[ArmGeometry], motion: bool = True) -> None:
+        """Both hand/root assignments of each elongated blob, the centroid of each compact one, and joined arms.
+
+        The skin mask often cuts the arm at the wrist (a held object or the
+        resting forearm in front of it, a section that matches the scene):
+        the forearm piece's distal end is then not the hand, the piece beyond
+        it is.  So for each arm end with another blob just beyond it
+        (:func:`joined_hands`) the tracker also logs that blob's hand point
+        with this arm's root, and the arm's own end pays ``truncated_end_cost``.
+        """
+        hyps: list[tuple[np.ndarray, Optional[np.ndarray], int, float]] = []
+        radii: list[float] = []
+        for k, g in enumerate(geoms):
             if not g.elongated:
-                hyps.append((g.centroid, None, g.blob.area))
+                hyps.append((g.centroid, None, g.blob.area, 0.0))
+                radii.append(g.half_width)
                 continue
             for i in (0, 1):
                 if g.on_border[1 - i] or not g.on_border[i]:  # an end on the image border is never the hand of an arm entering there
-                    hyps.append((g.ends[i], g.ends[1 - i], g.blob.area))
+                    beyond = joined_hands(g, i, geoms, k, self.cfg)
+                    hyps.append((g.ends[i], g.ends[1 - i], g.blob.area, self.cfg.truncated_end_cost if beyond else 0.0))
+                    radii.append(g.end_radius[i])
+                    for hand, area, r in beyond:
+                        hyps.append((hand, g.ends[1 - i], g.blob.area + area, 0.0))
+                        radii.append(r)
+        if motion and len(hyps) > 1 and self.cfg.motion_cost > 0:
+            share = np.array([self.motion_share(h[0], self.cfg.motion_radii * r) for h, r in zip(hyps, radii)])
+            top = float(share.max())
+            if top >= self.cfg.motion_min_share:
+                # the operative hand moves; the elbow stub or a still piece of the arm does not
+                hyps = [(a, b, c, d + self.cfg.motion_cost * (1.0 - m / top)) for (a, b, c, d), m in zip(hyps, share)]
         self.candidate_log[frame] = hyps
 
     def smoothed_track(self, frame_count: Optional[int] = None) -> np.ndarray:
@@ -520,7 +594,7 @@ class HandTracker:
                 best = None
                 geoms = [arm_geometry(labels, b, shape, self.cfg, (x0, y0)) for b in blobs]
                 if use_scene or not self.candidate_log.get(f):
-                    self._log_candidates(f, geoms)
+                    self._log_candidates(f, geoms, motion=False)
                 for g in geoms:
                     i = self._continuing_end(g, xy, root)
                     d = float(np.linalg.norm(g.ends[i] - xy))
@@ -674,6 +748,19 @@ class HandTracker:
         self._end_history = deque(((b, a) for a, b in self._end_history), maxlen=self.cfg.spread_window)
         return 1 - i
 
+    def motion_share(self, xy: np.ndarray, radius: float) -> float:
+        """Share of the colour values within ``radius`` (a box) of ``xy`` that changed over the last ``motion_frames`` frames."""
+        if len(self._recent) < 2:
+            return 0.0
+        r = max(float(radius), 2.0)
+        x, y = float(xy[0]), float(xy[1])
+        x0, x1 = max(0, int(x - r)), min(self.width, int(x + r) + 1)
+        y0, y1 = max(0, int(y - r)), min(self.height, int(y + r) + 1)
+        if x1 <= x0 or y1 <= y0:
+            return 0.0
+        diff = cv2.absdiff(self._recent[-1][y0:y1, x0:x1], self._recent[0][y0:y1, x0:x1])
+        return cv2.countNonZero(cv2.compare(diff.reshape(y1 - y0, -1), self.cfg.motion_grey, cv2.CMP_GT)) / diff.size
+
     def _update_still_age(self, frame_bgr: np.ndarray) -> None:
         """Scene updates through which each pixel's grey value has not changed by more than ``still_grey`` (saturating).
 
@@ -762,7 +849,7 @@ def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
         h = np.array([c[0] for c in hyps], float).reshape(-1, 2)
         r = np.array([c[1] if c[1] is not None else c[0] for c in hyps], float).reshape(-1, 2)
         hr = np.array([c[1] is not None for c in hyps], bool)
-        unary = np.zeros(len(hyps))
+        unary = np.array([c[3] if len(c) > 3 else 0.0 for c in hyps], float)
         if len(hyps) and cfg.root_from_top:
             arm = np.linalg.norm(h - r, axis=1)
             unary += cfg.smooth_top_cost * (hr & (h[:, 1] < r[:, 1] - 0.2 * arm))
@@ -815,7 +902,11 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[n
       root of the path, was tried and is worse: in some views the hand works
       where the elbow usually is);
     - ``smooth_none_cost`` per frame without a hand, ``smooth_enter_cost`` to
-      leave or re-enter that state.
+      leave or re-enter that state;
+    - the hypothesis' own cost, its optional 4th element (the tracker logs
+      ``truncated_end_cost`` for an arm end with a piece of the arm beyond
+      it, ``motion_cost`` scaled by how much less it moves than the most
+      moving hypothesis of its frame).
 
     Swapping hand and root costs two jumps of the arm's length, so a path
     keeps one assignment along a stretch of frames and the weak per-frame

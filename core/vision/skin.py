@@ -309,6 +309,19 @@ def median_scene(frames: list[np.ndarray], skin: "AdaptiveSkinModel | None" = No
     return np.median(stack, axis=0).astype(np.float32)
 
 
+@lru_cache(maxsize=16)
+def _interp_weights(width: int, centres: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation over the columns 0..width-1 between values at ``centres`` (held constant outside, as np.interp)."""
+    c = np.asarray(centres, float)
+    x = np.clip(np.arange(width, dtype=float), c[0], c[-1])
+    hi = np.clip(np.searchsorted(c, x, side="right"), 1, max(len(c) - 1, 1))
+    lo = hi - 1
+    if len(c) == 1:
+        return np.zeros(width, int), np.zeros(width, int), np.zeros((width, 1))
+    w = (x - c[lo]) / np.maximum(c[hi] - c[lo], 1e-9)
+    return lo, hi, w[:, None]
+
+
 @dataclass
 class StaticSceneModel:
     """Per-pixel model of the static scene, so still skin-coloured clutter is not taken for the hand.
@@ -385,23 +398,27 @@ class StaticSceneModel:
             return  # the light changes slowly: the gain is re-estimated every gain_every frames
         s = self.gain_stride
         f = frame[s // 2::s, s // 2::s].astype(np.float32)
-        b = self.scene[s // 2::s, s // 2::s]
+        b = np.ascontiguousarray(self.scene[s // 2::s, s // 2::s])
         ratio = f / np.maximum(b, 1.0)
-        ok = b.min(axis=2) > 20.0
+        ok = np.minimum(np.minimum(b[:, :, 0], b[:, :, 1]), b[:, :, 2]) > 20.0  # (a reduction over the short last axis is slow)
         cols = np.arange(s // 2, W, s)
         edges = np.linspace(0, len(cols), self.gain_bands + 1).astype(int)
-        centres, values = [], []
-        for a, z in zip(edges[:-1], edges[1:]):
-            m = ok[:, a:z]
-            if m.sum() >= 20:
-                centres.append(float(cols[a:z].mean()))
-                r = ratio[:, a:z][m]
-                values.append(np.partition(r, len(r) // 2, axis=0)[len(r) // 2])
-        if not values:
+        counts = np.add.reduceat(ok.sum(axis=0), edges[:-1]) if len(cols) else np.zeros(0, int)
+        bands = np.nonzero(counts >= 20)[0]
+        if not len(bands):
             return
-        values = np.array(values)
-        x = np.arange(W, dtype=np.float64)
-        self.gain = np.stack([np.interp(x, centres, values[:, c]) for c in range(3)], axis=1).astype(np.float32)
+        # per band and channel, the upper median of the valid ratios: invalid ones sort last
+        width = np.diff(edges)
+        if np.all(width == width[0]):
+            r = np.where(ok[:, :, None], ratio, np.inf).reshape(ratio.shape[0], self.gain_bands, width[0], 3)
+            r = np.sort(r.transpose(1, 0, 2, 3).reshape(self.gain_bands, -1, 3), axis=1)
+            values = r[bands, counts[bands] // 2]
+        else:
+            values = np.array([np.partition(ratio[:, edges[k]:edges[k + 1]][ok[:, edges[k]:edges[k + 1]]], counts[k] // 2, axis=0)[counts[k] // 2]
+                               for k in bands])
+        centres = np.array([cols[edges[k]:edges[k + 1]].mean() for k in bands])
+        lo, hi, w = _interp_weights(W, tuple(centres.tolist()))
+        self.gain = (values[lo] * (1.0 - w) + values[hi] * w).astype(np.float32)
 
     def _difference(self, frame: np.ndarray, x0: int, y0: int, gain: np.ndarray | None) -> np.ndarray:
         h, w = frame.shape[:2]
