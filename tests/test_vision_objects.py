@@ -180,3 +180,39 @@ def test_bad_view_template_is_an_error_naming_the_file(tmp_path):
         SiftObjectRecognizer({"cup": np.zeros((3, 8, 3), np.uint8)}, view_types={"cup"})
     with pytest.raises(ValueError, match="view_types"):
         SiftObjectRecognizer(TEMPLATES, view_types={"milk"})
+
+
+def test_fusion_fills_a_hidden_view_and_drops_a_look_alike():
+    """Across the four calibrated views: the cup's rows removed from cam3 (hidden there) come back at its place, on
+    its frames; a single-view 'tea' on the wall of cam2 while the tea can is elsewhere is dropped (Li et al. cameras)."""
+    from core.formats import ObjectRow
+    from core.sim import tabletop as tt
+    from core.vision.objects import fuse_camera_views
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=False)
+    t = sim.objects
+    rows = [ObjectRow(int(f), str(c), str(o), str(ty), *map(float, b)) for f, c, o, ty, b in zip(t.frame, t.camera, t.object, t.type, t.xywh)]
+    cup3 = {(r.frame, r.x, r.y) for r in rows if r.camera == "cam3" and r.type == "cup"}
+    given = [r for r in rows if not (r.camera == "cam3" and r.type == "cup")]
+    given += [ObjectRow(f, "cam2", "tea-9", "tea", 160.0, 33.0, 13.0, 24.0) for f in range(120, 300)]
+    # the detector gives an object one box per rest pose: take the first row's box of each placement
+    fused = fuse_camera_views(_one_box_per_placement(given), sim.cameras)
+    got = {r.frame: r for r in fused if r.camera == "cam3" and r.type == "cup"}
+    assert set(got) == {f for f, _, _ in cup3}
+    assert max(math.hypot(got[f].x - x, got[f].y - y) for f, x, y in cup3) <= 3.0
+    assert not any(r.object == "tea-9" for r in fused)
+    kept = {(r.frame, r.camera, r.object) for r in fused}
+    assert all((r.frame, r.camera, r.object) in kept for r in _one_box_per_placement(given) if r.object != "tea-9")
+
+
+def _one_box_per_placement(rows):
+    out, first = [], {}
+    for r in sorted(rows, key=lambda r: (r.camera, r.object, r.frame)):
+        key = (r.camera, r.object)
+        prev = first.get(key)
+        if prev is None or r.frame != prev[1] + 1 or math.hypot(r.x - prev[0].x, r.y - prev[0].y) > 2.0:
+            prev = (r, r.frame)
+        first[key] = (prev[0], r.frame)
+        b = prev[0]
+        out.append(type(r)(r.frame, r.camera, r.object, r.type, b.x, b.y, b.w, b.h))
+    return out

@@ -2,7 +2,8 @@
 
     python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4]
     python -m core.vision.accuracy hand-pool PERSON:TASK:REPETITION... [--seed 4]
-    python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15]
+    python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15] [--generic] [--no-fuse]
+    python -m core.vision.accuracy objects-pool PERSON:TASK:REPETITION... [--seed 4] [--no-fuse]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
     python -m core.vision.accuracy limb-dataset --data DATA --detected DETECTED
 
@@ -282,6 +283,10 @@ def main(argv=None) -> int:
     o.add_argument("--sift-every", type=int, default=15)
     o.add_argument("--generic", action="store_true", help="the generic frontal templates instead of the view templates")
     o.add_argument("--no-fuse", action="store_true", help="each camera on its own (no correction across the calibrated views)")
+    op = sub.add_parser("objects-pool", help="object figures pooled over several sequences, given as PERSON:TASK:REPETITION")
+    op.add_argument("specs", nargs="+")
+    op.add_argument("--seed", type=int, default=4)
+    op.add_argument("--no-fuse", action="store_true")
     l = sub.add_parser("limb")
     l.add_argument("person")
     l.add_argument("--seed", type=int, default=5)
@@ -325,6 +330,22 @@ def main(argv=None) -> int:
         tot = sum(r["object_frames"] for r in res.values())
         print(f"all cameras: found {100 * sum(r['found'] for r in res.values()) / max(tot, 1):.1f} % of {tot} object-frames, "
               f"events on time {sum(r['events_on_time'] for r in res.values())}/{sum(r['events'] for r in res.values())}")
+    elif a.what == "objects-pool":
+        tot = found = false = events = on_time = 0
+        for spec in a.specs:
+            try:
+                person, task, rep = spec.split(":")
+                rep = int(rep)
+            except ValueError:
+                ap.error(f"objects-pool: {spec!r} is not PERSON:TASK:REPETITION")
+            res = object_accuracy(person, task, rep, a.seed, fuse=not a.no_fuse)
+            for cam, r in res.items():
+                tot, found, false = tot + r["object_frames"], found + r["found"], false + r["false_rows"]
+                events, on_time = events + r["events"], on_time + r["events_on_time"]
+                print(f"{spec} {cam}: found {100 * r['found_share']:.1f} % of {r['object_frames']}  false rows {r['false_rows']}  "
+                      f"events on time {r['events_on_time']}/{r['events']}" + (f"  missed: {', '.join(r['event_misses'])}" if r["event_misses"] else ""),
+                      flush=True)
+        print(f"pooled: found {100 * found / max(tot, 1):.1f} % of {tot} object-frames, false rows {false}, events on time {on_time}/{events}")
     elif a.what == "limb-dataset":
         rows = limb_dataset_accuracy(a.data, a.detected)
         if not rows:

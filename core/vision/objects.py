@@ -773,7 +773,7 @@ def _placements(rows: list[ObjectRow]) -> list[_Placement]:
 
 
 def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: float = 0.05, min_overlap: float = 0.5,
-                      max_residual_px: float = 3.0, size_tolerance: float = 0.3) -> list[ObjectRow]:
+                      max_residual_px: float = 3.0, size_tolerance: float = 0.3, region_margin_m: float = 0.3) -> list[ObjectRow]:
     """The cameras' objects corrected across the calibrated views (objects stand on the table top, z = 0).
 
     Each camera's rest placements (an instance at one pose over a run of
@@ -787,8 +787,11 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
        (kept if the RMS box residual is at most ``max_residual_px``).  These
        objects, seen in two or more views, give each type its size.
     2. A placement seen in one view only whose radius or height differs from
-       its type's size by more than ``size_tolerance`` (relative) is a
-       look-alike patch (on the wall, on another object) and is dropped.
+       its type's size by more than ``size_tolerance`` (relative), or whose
+       base lies more than ``region_margin_m`` outside the rectangle of the
+       bases of the objects seen in several views (where the objects stand;
+       with at least two such objects), is a look-alike patch (on the wall,
+       beyond the table's edge) and is dropped.
     3. Every object (seen in two or more views, or in one with its type's
        size) is added to the views that miss it -- hidden behind another
        object there, or not recognised -- as its projected box on the frames
@@ -831,7 +834,13 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
         sizes.setdefault(groups[k][0].type, []).append(upright[2:])
     sizes = {t: np.median(v, axis=0) for t, v in sizes.items()}
 
+    # where objects stand: the rectangle of the bases seen in several views, widened by region_margin_m
+    bases = np.array([u[:2] for u in fitted.values()]).reshape(-1, 2)
+    region = (bases.min(axis=0) - region_margin_m, bases.max(axis=0) + region_margin_m) if len(bases) >= 2 else None
+
     def has_size(p: _Placement) -> bool:
+        if region is not None and not bool(np.all((p.upright[:2] >= region[0]) & (p.upright[:2] <= region[1]))):
+            return False
         ref = sizes.get(p.type)
         return ref is None or bool(np.all(np.abs(p.upright[2:] / ref - 1.0) <= size_tolerance))
 
