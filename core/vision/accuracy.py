@@ -126,7 +126,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
         if views is None:
             rec = camera_recognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
         else:
-            rec = camera_recognizer(views[cam], views[cam])
+            rec = camera_recognizer(views[cam], views[cam], {t: template_image(t, sim.texture_seed) for t in sim.object_types})
         n = min(frames, sim.frame_count)
         clip = [_jpeg(fr, VIDEO_QUALITY) for f, fr in zip(range(n), render_frames(sim, cam))]
         tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i] for i in scene_sample_frames(n)], AdaptiveSkinModel()))

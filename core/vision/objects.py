@@ -74,7 +74,9 @@ class ObjectDetection2D:
     inliers: int
     transform: np.ndarray  # 2x3, crop pixels -> frame pixels
     score: float = 0.0  # NCC of the warped template with the frame
-    source: str = "sift"  # "sift": found by SIFT (then placed by NCC with a view template); "ncc": found by the NCC search
+    # "sift": found by SIFT (then placed by NCC with a view template); "sift-generic": found by SIFT with the generic
+    # template of a type that has a view template, placed by the similarity; "ncc": found by the NCC search
+    source: str = "sift"
     alternative: bool = False  # a weaker NCC-only candidate of a type that has a better one in this frame
 
     @property
@@ -138,10 +140,12 @@ def templates_for_camera(folder: Path, camera: str) -> tuple[dict[str, np.ndarra
     return {**generic, **own}, set(own)
 
 
-def camera_recognizer(templates: dict[str, np.ndarray], view_types: Iterable[str] = ()) -> "SiftObjectRecognizer":
-    """The recogniser for one camera: the frame upsampled 3x when it has view templates (12-40 px crops), else 2x."""
+def camera_recognizer(templates: dict[str, np.ndarray], view_types: Iterable[str] = (),
+                      generic: Optional[dict[str, np.ndarray]] = None) -> "SiftObjectRecognizer":
+    """The recogniser for one camera: the frame upsampled 3x when it has view templates (12-40 px crops), else 2x;
+    ``generic``: the generic templates, searched by SIFT as well for the types that have a view template."""
     view_types = set(view_types)
-    return SiftObjectRecognizer(templates, view_types=view_types, upsample=3.0 if view_types else 2.0)
+    return SiftObjectRecognizer(templates, view_types=view_types, upsample=3.0 if view_types else 2.0, sift_fallbacks=generic)
 
 
 def object_region(template: np.ndarray, tolerance: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
@@ -197,9 +201,10 @@ class SiftObjectRecognizer:
     ``colour_tolerance``; NCC removes the means) is a candidate.  A
     SIFT instance of a view template is placed by the NCC peak within
     ``refine_px`` of it.  Candidates of all types then compete for places:
-    the strongest first (SIFT-found before NCC-only), a candidate
-    overlapping an accepted one (intersection over the smaller box above
-    ``overlap``) is dropped, at most ``max_instances`` per type, a second
+    the strongest first (SIFT-found before NCC-only), an NCC-only candidate
+    overlapping an accepted one, or any candidate overlapping one of its own
+    type (intersection over the smaller box above ``overlap``), is dropped
+    (SIFT may find an object partly hidden behind another), at most ``max_instances`` per type, a second
     instance only with a score of at least ``second_ratio`` times the first's.
 
     Parameters:
@@ -216,7 +221,8 @@ class SiftObjectRecognizer:
                  contrast_threshold: float = 0.01, view_types: Iterable[str] = (),
                  view_scales: tuple[float, ...] = (0.8, 0.85, 0.9, 0.95, 1.0, 1.06, 1.12, 1.18, 1.25),
                  search_ncc: float = 0.5, refine_px: float = 4.0, overlap: float = 0.4, second_ratio: float = 0.9,
-                 gain_range: tuple[float, float] = (0.7, 1.4), colour_tolerance: float = 0.15):
+                 gain_range: tuple[float, float] = (0.7, 1.4), colour_tolerance: float = 0.15,
+                 sift_fallbacks: Optional[dict[str, np.ndarray]] = None):
         if not templates:
             raise ValueError("SIFT object recognition needs at least one template")
         if upsample < 1.0:
@@ -270,6 +276,24 @@ class SiftObjectRecognizer:
             kp = np.concatenate(pts) if pts else np.zeros((0, 2), np.float32)
             de = np.concatenate(descs) if descs else np.zeros((0, 128), np.float32)
             self.templates.append(ObjectTemplate(typ, crop, mask, kp, de, view, scaled))
+        # generic templates of types that have a view template: SIFT only (a frontal view at a higher
+        # resolution matches an object turned away from its view template's pose)
+        self.fallbacks: list[ObjectTemplate] = []
+        for typ, img in (sift_fallbacks or {}).items():
+            if typ not in view_types:
+                continue
+            crop, mask = object_region(img)
+            pts, descs = [], []
+            for h in self.object_heights:
+                s = h * self.upsample / crop.shape[0]
+                size = (max(1, int(round(crop.shape[1] * s))), max(1, int(round(crop.shape[0] * s))))
+                g = cv2.resize(_grey(crop), size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
+                kps, desc = self.sift.detectAndCompute(g, cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST))
+                if desc is not None and len(kps):
+                    pts.append(np.array([k.pt for k in kps], np.float32).reshape(-1, 2) / np.float32(s))
+                    descs.append(desc.astype(np.float32))
+            if sum(len(p) for p in pts) >= self.min_inliers:
+                self.fallbacks.append(ObjectTemplate(typ, crop, mask, np.concatenate(pts), np.concatenate(descs)))
 
     def detect(self, frame: np.ndarray, ignore: Optional[np.ndarray] = None, alternatives: int = 0) -> list[ObjectDetection2D]:
         """All template instances in one BGR (or grey) frame; ``ignore``: uint8 mask of pixels to leave out (the hand).
@@ -280,7 +304,7 @@ class SiftObjectRecognizer:
         """
         colour = _bgr(frame)
         candidates: list[ObjectDetection2D] = []
-        if any(len(t.keypoints) >= self.min_inliers for t in self.templates):
+        if self.fallbacks or any(len(t.keypoints) >= self.min_inliers for t in self.templates):
             up = self.upsample
             big = cv2.resize(frame, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1.0 else frame
             mask = None
@@ -296,6 +320,11 @@ class SiftObjectRecognizer:
                                 det = self._refine(tpl, det, colour)
                             if det is not None:
                                 candidates.append(det)
+                view_of = {t.type: t for t in self.templates if t.view}
+                for tpl in self.fallbacks:
+                    for det in self._instances(tpl, frame_pts, desc, colour):
+                        # placed by the view template where it matches there, else by the SIFT similarity
+                        candidates.append(self._refine(view_of[tpl.type], det, colour) or replace(det, source="sift-generic"))
         for tpl in self.templates:
             if tpl.view:
                 candidates.extend(self._search(tpl, colour))
@@ -368,7 +397,7 @@ class SiftObjectRecognizer:
 
     def _refine(self, tpl: ObjectTemplate, det: ObjectDetection2D, frame: np.ndarray) -> Optional[ObjectDetection2D]:
         """Place a SIFT instance of a view template at the best NCC within ``refine_px`` of it, at the view scale nearest its own."""
-        scale = math.hypot(det.transform[0, 0], det.transform[1, 0])
+        scale = det.h / tpl.image.shape[0] if tpl.view else math.hypot(det.transform[0, 0], det.transform[1, 0])
         best = None
         order = np.argsort([abs(math.log(v / scale)) for v, _ in tpl.scaled])[:3]
         for i in order:
@@ -393,12 +422,14 @@ class SiftObjectRecognizer:
         first_score: dict[str, float] = {}
         count: dict[str, int] = {}
         extra: dict[str, int] = {}
-        for det in sorted(candidates, key=lambda d: (d.source != "sift", -d.score)):
-            if any(_box_overlap(det, other) > self.overlap for other in accepted):
+        rank = {"sift": 0, "sift-generic": 1}
+        for det in sorted(candidates, key=lambda d: (rank.get(d.source, 2), -d.score)):
+            # SIFT's geometry may put an object behind another (boxes overlap); NCC alone may not claim taken pixels
+            if any(_box_overlap(det, other) > self.overlap for other in accepted if det.source == "ncc" or other.type == det.type):
                 continue
             n = count.get(det.type, 0)
             # NCC alone cannot tell a second instance from a look-alike patch: further instances need SIFT's geometry
-            if n >= self.max_instances or (n and (det.source != "sift" or det.score < self.second_ratio * first_score[det.type])):
+            if n >= self.max_instances or (n and (det.source == "ncc" or det.score < self.second_ratio * first_score[det.type])):
                 if n and det.source == "ncc" and extra.get(det.type, 0) < alternatives:
                     extra[det.type] = extra.get(det.type, 0) + 1
                     accepted.append(replace(det, alternative=True))
@@ -610,14 +641,14 @@ class ObjectPresenceTracker:
         dets = self.recognizer.detect(frame_bgr, cover, alternatives=1)
         # a taken object is searched for by its own look at rest as well (it is put back with that look, maybe elsewhere)
         for inst in self.instances:
-            if not inst.present and inst.colour is not None and not any(d.type == inst.type and d.source == "sift" for d in dets):
+            if not inst.present and inst.colour is not None and not any(d.type == inst.type and d.source != "ncc" for d in dets):
                 dets.extend(self.recognizer.search(self.recognizer.appearance_template(inst.type, inst.colour), frame_bgr))
         standing = [i for i in self.instances if i.present]
         # where a known object stands no other one can; the rest of the frame is searched for the missing ones
         dets = [d for d in dets if not any(i.type != d.type and _box_overlap(d, _as_detection(i)) > self.recognizer.overlap
                                            for i in standing)]
         ncc_best: dict[str, ObjectDetection2D] = {}
-        sift_types = {d.type for d in dets if d.source == "sift"}
+        sift_types = {d.type for d in dets if d.source != "ncc"}
         for d in dets:
             if d.source == "ncc" and d.type not in sift_types and not any(i.type == d.type for i in standing) and self._explained(d) is None:
                 if d.type not in ncc_best or d.score > ncc_best[d.type].score:

@@ -32,7 +32,7 @@ from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePa
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
-from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views, templates_for_camera
+from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views, load_templates, templates_for_camera
 from .skin import AdaptiveSkinModel, median_scene
 
 TEMPLATES_DIR = "templates"
@@ -102,7 +102,7 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
                                   f"a tabletop package with video needs objects.csv or object templates {TEMPLATES_DIR}/<type>.png"
                                   f" (or {TEMPLATES_DIR}/<camera>/<type>.png); camera {cam.id!r} has none")
             try:
-                recognizers[cam.id] = camera_recognizer(templates, view_types)
+                recognizers[cam.id] = camera_recognizer(templates, view_types, load_templates(tdir))
             except ValueError as e:
                 raise FormatError(str(tdir / cam.id if view_types else tdir), None, str(e)) from None
     hand_xy: dict[str, np.ndarray] = {}
