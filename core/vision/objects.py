@@ -823,7 +823,9 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
        bases of the objects seen in several views (where the objects stand;
        with at least two such objects), is a look-alike patch (on the wall,
        beyond the table's edge) and is dropped.
-    3. Every object (seen in two or more views, or in one with its type's
+    3. An object seen in several views stands there on the frames at least
+       half of its views have it; its placements take those frames.
+    4. Every object (seen in two or more views, or in one with its type's
        size) is added to the views that miss it -- hidden behind another
        object there, or not recognised -- as its projected box on the frames
        at least half of its views have it, unless such a view has a placement
@@ -889,6 +891,9 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
                 count[int(f)] = count.get(int(f), 0) + 1
         frames = np.array(sorted(f for f, c in count.items() if 2 * c >= len(grp)))
         members = {q.camera for q in grp}
+        if len(grp) >= 2:  # the views vote on when the object stands there (a view that saw it late is corrected)
+            for q in grp:
+                q.frames = frames
         for cid, cam in cameras.items():
             if cid in members:
                 continue
@@ -907,8 +912,10 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
         while any((f"{typ}-{k}", int(f)) in taken for f in frames):
             k += 1
         out.extend(ObjectRow(int(f), cid, f"{typ}-{k}", typ, *(float(v) for v in box)) for f in frames)
-    out.sort(key=lambda r: (r.frame, r.camera, r.object))
-    return out
+    unique = {}
+    for r in out:  # one row per frame, camera and instance (a vote may extend a placement into its neighbour's frames)
+        unique.setdefault((r.frame, r.camera, r.object), r)
+    return sorted(unique.values(), key=lambda r: (r.frame, r.camera, r.object))
 
 
 def _rows_of(p: _Placement) -> list[ObjectRow]:
