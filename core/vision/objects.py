@@ -825,15 +825,15 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
        beyond the table's edge) and is dropped.
     3. An object seen in several views stands there on the frames at least
        half of its views have it; its placements take those frames.
-    4. Every object (seen in two or more views, or in one with its type's
-       size) is added to the views that miss it -- hidden behind another
+    4. Every object (seen in two or more views, or in one that passed 2.) is
+       added to the views that miss it -- hidden behind another
        object there, or not recognised -- as its projected box on the frames
        at least half of its views have it, unless such a view has a placement
        of the type elsewhere at that time that also has the type's size (then
        the views disagree and each keeps its own).  A single-view placement of
        the type at that time with another size is replaced.
 
-    Without a multi-view object of a type its placements stay as they are.
+    Without two multi-view objects (no region) single-view placements stay as they are.
     ``cameras``: {camera id: :class:`core.geometry.Camera`} with extrinsics.
     """
     places = _placements(rows)
@@ -879,7 +879,7 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
 
     kept = {id(p) for k, grp in enumerate(groups) for p in grp if len(grp) >= 2 or has_size(p)}
     for k, grp in enumerate(groups):
-        if len(grp) == 1 and has_size(grp[0]) and grp[0].type in sizes:
+        if len(grp) == 1 and has_size(grp[0]) and (grp[0].type in sizes or region is not None):
             fitted[k] = grp[0].upright
     added: list[tuple[str, str, np.ndarray, np.ndarray]] = []  # camera, type, frames, box
     for k, upright in fitted.items():
