@@ -259,13 +259,14 @@ def test_an_arm_cut_at_the_wrist_is_joined_to_the_hand_beyond_it():
     joined = joined_hands(arm, wrist_end, geoms, k, cfg)
     assert len(joined) == 1 and np.linalg.norm(joined[0][0] - (140, 100)) < 1.5
     assert joined_hands(arm, 1 - wrist_end, geoms, k, cfg) == []
+    cfg = HandTrackerConfig(truncated_end_cost=1.0)  # default 0; with a cost the cut end is marked
     tracker = HandTracker(W, H, cfg)
     tracker._log_candidates(0, geoms)
     hyps = tracker.candidate_log[0]
     # the hand beyond, with the forearm's root, is a hypothesis; the cut end pays for something lying beyond it
     assert any(np.linalg.norm(h[0] - (140, 100)) < 1.5 and h[1] is not None and h[1][0] < 80 for h in hyps)
     cut = [h for h in hyps if h[1] is not None and np.allclose(h[0], arm.ends[wrist_end])]
-    assert len(cut) == 1 and cut[0][3] == cfg.truncated_end_cost
+    assert len(cut) == 1 and cut[0][3] == 1.0
 
 
 def test_the_moving_one_of_two_hypotheses_is_preferred():
@@ -294,3 +295,18 @@ def test_the_moving_one_of_two_hypotheses_is_preferred():
            for t in range(20)}
     path = smooth_hand_track(log, 20, cfg)
     assert np.allclose(path[:, 0], 200.0 + 3 * np.arange(20))
+
+
+def test_a_pausing_arm_stays_foreground_for_nearly_two_seconds():
+    """The hand stops for 27 frames (1.8 s at 15 fps): the whole arm blob, not only the pixels around the hand
+    point, stays foreground (a still hand whose point is off its centre would otherwise become scene; with the
+    earlier still_updates=2, claim_radii=2 the forearm is gone within the pause: kept area < 0.8)."""
+    bg = textured_background(12)
+    n_move, n_pause = 20, 27
+    path = np.concatenate([np.stack([100 + 3.0 * np.arange(n_move), np.full(n_move, 120.0)], axis=1),
+                           np.tile([100 + 3.0 * (n_move - 1), 120.0], (n_pause, 1))])
+    tracker = HandTracker(W, H, scene=bg.astype(np.float32))
+    obs = [tracker.step(draw_scene(bg, xy, distractor_xy=None, noise_seed=i)) for i, xy in enumerate(path)]
+    moving_area = np.median([o.blob_area for o in obs[n_move - 5:n_move]])
+    assert obs[-1].measured and obs[-1].blob_area / moving_area > 0.8
+    assert np.linalg.norm(np.subtract(obs[-1].xy, path[-1])) < 3.0

@@ -99,9 +99,9 @@ class HandTrackerConfig:
     scene_rate: float = 0.3  # static-scene learning rate per update
     scene_absorb_rate: float = 0.6  # rate at which still foreground not claimed by the track becomes scene
     scene_update_every: int = 6  # frames between static-scene updates
-    still_updates: int = 2  # pixels unchanged through this many scene updates may become scene (a ghost, a hand no longer tracked)
+    still_updates: int = 5  # pixels unchanged through this many scene updates (30 frames, 2 s) may become scene (a ghost, a hand no longer tracked): a pausing arm stays foreground
     still_grey: int = 10  # grey-level change between scene updates that counts as a change
-    claim_radii: float = 2.0  # the hand's own pixels, always claimed: within this many half-widths of the hand point
+    claim_radii: float = 4.0  # the hand's own pixels, always claimed: within this many half-widths of the hand point
     adapt_every: int = 3  # frames between colour-model adaptations
     bootstrap_frames: int = 6  # after an acquisition, adapt every frame at bootstrap_rate ...
     bootstrap_rate: float = 0.4  # ... so the wide prior narrows onto this person's skin quickly
@@ -128,7 +128,7 @@ class HandTrackerConfig:
     smooth_top_cost: float = 1.0  # per frame in which the hand end is above the root end (the arm comes from the top)
     join_radii: float = 4.0  # a blob this many hand half-widths beyond an arm's end continues that arm (cut at the wrist) ...
     join_angle_deg: float = 50.0  # ... within this angle of the arm's axis
-    truncated_end_cost: float = 1.0  # joint path: per frame whose hand is an arm end with such a blob beyond it
+    truncated_end_cost: float = 0.0  # joint path: per frame whose hand is an arm end with such a blob beyond it (0: skin clutter beyond a resting hand is common)
     motion_grey: int = 15  # change of a colour channel that counts as motion ...
     motion_frames: int = 4  # ... over this many frames
     motion_radii: float = 1.5  # a hypothesis' motion: share of recently changed pixels within this many hand half-widths ...
