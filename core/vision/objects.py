@@ -1,25 +1,37 @@
-"""Object recognition on the static scene with SIFT (Li et al. II-A, Lowe [5]).
+"""Object recognition on the static scene with SIFT (Li et al. II-A, Lowe [5]), NCC and the calibrated views.
 
-Every object type has a template image (``templates/<type>.png`` in a
-package).  Per frame:
+Every object type has a template image: per camera a view template
+``templates/<camera>/<type>.png`` (the object cropped once from a frame of
+that camera), else the generic ``templates/<type>.png`` (:func:`templates_for_camera`).
+Per camera:
 
-1. **Discovery** (:class:`SiftObjectRecognizer`): SIFT keypoints of the frame
-   are matched to each template's (Lowe's ratio test); a RANSAC similarity
-   transform (rotation, uniform scale, translation) maps the template into
-   the frame; its inliers give one instance, and the search repeats on the
-   remaining matches for further instances of the same type.  The instance's
-   position is the mapped template centre, its size the mapped template's
-   bounding box.
+1. **Discovery** (:class:`SiftObjectRecognizer`, every ``sift_every`` frames):
+   SIFT keypoints of the upsampled frame are matched to each template's
+   (Lowe's ratio test); a RANSAC similarity (rotation, uniform scale,
+   translation) maps the template into the frame; its inliers give one
+   instance.  A view template's instance is placed by the NCC peak near it;
+   view templates too small for SIFT keypoints are found by an NCC search
+   over the frame at a few scales (with a mean-colour check); the generic
+   template of a type with a view template is searched by SIFT as well.
 2. **Presence** (:class:`ObjectPresenceTracker`): an object counts as on the
    table once it has been found at the same place on ``confirm_frames``
-   frames (a held, moving object is not part of the static scene).  From then
-   on each frame verifies it cheaply by normalised cross-correlation of the
-   frame patch with the object's reference patch, on the pixels the hand
-   does not cover; while the hand covers most of it the object keeps its
-   state.  A failed verification is a disappearance (the object was taken).
-   A newly confirmed object is dated back to the first of the recent frames
-   in which its patch already matched, so a put-down is reported at the
-   frame the object arrived, not when SIFT first saw it clearly.
+   discovery frames (a held, moving object is not part of the static scene).
+   From then on each frame verifies it by normalised cross-correlation of the
+   frame patch with the object's rest patch, on the pixels the hand does not
+   cover; while the hand covers most of it the object keeps its state.  A
+   failed verification is a disappearance (the object was taken).  A taken
+   object is searched for by its own look at rest as well; an arrival is
+   dated back through the recent frames whose patch is the resting object's
+   (NCC at the level measured at rest), so a put-down is reported at the
+   release, not when the held object first nears its place.
+
+Then, over all calibrated cameras (:func:`fuse_camera_views`): each view's
+rest placements are lifted onto the table top (z = 0) as upright cylinders;
+placements of one type that agree on the table are one object, fitted to all
+its boxes; single-view look-alikes of the wrong size or off the region where
+the objects stand are dropped; the views vote on when an object stands; and
+an object is added, as its projected box, to the views where it is hidden or
+was missed.
 
 Output rows follow ``objects.csv`` (formats.md §1): ``x, y`` centre and
 ``w, h`` size in pixels; an object absent from a frame has no row.
