@@ -184,7 +184,7 @@ def test_bad_view_template_is_an_error_naming_the_file(tmp_path):
 
 def test_fusion_fills_a_hidden_view_and_drops_a_look_alike():
     """Across the four calibrated views: the cup's rows removed from cam3 (hidden there) come back at its place, on
-    its frames; a single-view 'tea' on the wall of cam2 while the tea can is elsewhere is dropped (Li et al. cameras)."""
+    its frames; single-view look-alikes on the wall (a 'tea' while the tea can is elsewhere, a 'cup') are dropped (Li et al. cameras)."""
     from core.formats import ObjectRow
     from core.sim import tabletop as tt
     from core.vision.objects import fuse_camera_views
@@ -195,14 +195,15 @@ def test_fusion_fills_a_hidden_view_and_drops_a_look_alike():
     cup3 = {(r.frame, r.x, r.y) for r in rows if r.camera == "cam3" and r.type == "cup"}
     given = [r for r in rows if not (r.camera == "cam3" and r.type == "cup")]
     given += [ObjectRow(f, "cam2", "tea-9", "tea", 160.0, 33.0, 13.0, 24.0) for f in range(120, 300)]
+    given += [ObjectRow(f, "cam1", "cup-7", "cup", 100.0, 5.0, 10.0, 8.0) for f in range(0, 30)]  # far up the wall
     # the detector gives an object one box per rest pose: take the first row's box of each placement
     fused = fuse_camera_views(_one_box_per_placement(given), sim.cameras)
     got = {r.frame: r for r in fused if r.camera == "cam3" and r.type == "cup"}
     assert set(got) == {f for f, _, _ in cup3}
     assert max(math.hypot(got[f].x - x, got[f].y - y) for f, x, y in cup3) <= 3.0
-    assert not any(r.object == "tea-9" for r in fused)
+    assert not any(r.object in ("tea-9", "cup-7") for r in fused)
     kept = {(r.frame, r.camera, r.object) for r in fused}
-    assert all((r.frame, r.camera, r.object) in kept for r in _one_box_per_placement(given) if r.object != "tea-9")
+    assert all((r.frame, r.camera, r.object) in kept for r in _one_box_per_placement(given) if r.object not in ("tea-9", "cup-7"))
 
 
 def _one_box_per_placement(rows):

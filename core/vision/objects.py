@@ -778,12 +778,16 @@ def _fit_upright(cams: list, boxes: np.ndarray, init: Optional[np.ndarray] = Non
         away = foot[:2] - cam.centre[:2]
         away /= max(float(np.linalg.norm(away)), 1e-9)
         init = np.r_[foot[:2] + r * away, r, max(h * depth / cam.K[1, 1], 0.01)]
+    if not np.all(np.isfinite(init)):  # the box's foot is above the horizon: nothing standing on the table
+        return np.full(4, np.nan), math.inf
 
     def residual(p: np.ndarray) -> np.ndarray:
         out = np.concatenate([upright_box(c, p[:2], p[2], p[3]) - b for c, b in zip(cams, boxes)])
         return np.nan_to_num(out, nan=1e3)
 
-    sol = least_squares(residual, init, bounds=([-np.inf, -np.inf, 0.003, 0.005], [np.inf, np.inf, 0.5, 1.5]), x_scale=[0.05, 0.05, 0.02, 0.05])
+    lo, hi = np.array([-np.inf, -np.inf, 0.003, 0.005]), np.array([np.inf, np.inf, 0.5, 1.5])  # radius, height in metres
+    init = np.clip(init, lo + [0, 0, 1e-4, 1e-4], hi - [0, 0, 1e-4, 1e-4])
+    sol = least_squares(residual, init, bounds=(lo, hi), x_scale=[0.05, 0.05, 0.02, 0.05])
     return sol.x, float(np.sqrt(np.mean(sol.fun ** 2)))
 
 
