@@ -42,7 +42,7 @@ def _short_tabletop(root: Path, n: int = N_TABLETOP):
                 w.write(frame)
                 masks.append(mask)
         truth_masks[cam.id] = masks
-    write_templates(pkg / "templates", sim.texture_seed)
+    write_templates(pkg / "templates", sim.texture_seed, sim.cameras, sim.person)  # view templates, as a user crops them
     write_package(pkg, meta)
     return pkg, sim, truth_masks
 
@@ -158,9 +158,8 @@ def _object_hits(pkg, sim, frame: int = 10) -> tuple[int, int]:
     return found, total
 
 
-@pytest.mark.xfail(strict=True, reason="SIFT finds 2-5 % of the object-frames of the 14-35 px objects of the 320x240 renders "
-                                       "(the templates are frontal eye-level renders); docs/results/vision.md")
 def test_tabletop_objects_meet_target(detected_tabletop):
+    """Issue 5: >= 95 % of the object-frames found within 5 px (view templates, SIFT + NCC, views fused)."""
     _, pkg, sim, _ = detected_tabletop
     found, total = _object_hits(pkg, sim)
     assert total >= 12 and found >= 0.95 * total

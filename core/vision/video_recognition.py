@@ -1,0 +1,154 @@
+"""Tabletop recognition from rendered video against recognition from the simulator's exact observations (issue 5).
+
+``python -m core.vision.video_recognition --out DIR [--seed 1] [--reps 4 5] [--persons p1 p2] [--tasks ...]``
+
+Li et al.'s protocol as in ``actrec experiment tabletop``: person-specific
+models trained on camera 2 of the canonical-layout repetitions (no video
+needed: the simulator's exact observations, as the paper trained on labelled
+data), tested on all four cameras of the chosen later repetitions, whose
+packages are rendered with video.  Each test package is recognised three
+times:
+
+- ``exact``: the simulator's ``hand2d.csv`` and ``objects.csv``;
+- ``video hand``: the hand detected from the video, the exact objects;
+- ``video hand + objects``: hand and objects detected from the video (the
+  view templates the package carries, SIFT + NCC, views fused).
+
+The detected packages are written under ``DIR/detected`` once and reused on a
+rerun (the detection is the slow part: a few minutes per package).  The
+sequences are the ones of the default dataset of the same seed
+(``core.sim.tabletop.simulate_sequence``), so ``exact`` agrees with the
+experiment's figures for those repetitions.  Prints a table and writes
+``DIR/video_recognition.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ..evaluation import score_primitives
+from ..formats import load_package, read_annotations, write_annotations, write_package
+from ..progress import Progress
+from ..sim import tabletop as tt
+from ..tabletop.recognizer import TabletopRecognizer
+from .pipeline import detect_package
+
+TRAIN_CAMERA = "cam2"
+CONDITIONS = ("exact", "video hand", "video hand + objects")
+
+
+def _simulated(seed: int, person: str, task: str, rep: int, root: Path, video: bool) -> Path:
+    """Write one sequence of the default dataset (and its annotations) under ``root`` unless it is there."""
+    sid = tt.sequence_id(person, task, rep)
+    pkg_dir = root / sid
+    ann = root / "annotations" / f"{sid}.json"
+    if not (pkg_dir / "sequence.json").exists() or not ann.exists():
+        sim = tt.simulate_sequence(seed, person, task, rep, video=video)
+        if pkg_dir.exists():
+            shutil.rmtree(pkg_dir)  # a half-written package of an interrupted run
+        tt.write_sequence(sim, root, video=video)
+        ann.parent.mkdir(parents=True, exist_ok=True)
+        write_annotations(ann, sim.annotations)
+    return pkg_dir
+
+
+def _without_observations(pkg_dir: Path, root: Path) -> Path:
+    """A copy of a package with its videos and templates but no hand2d.csv / objects.csv (what a user uploads)."""
+    bare = root / pkg_dir.name
+    if bare.exists():
+        shutil.rmtree(bare)
+    bare.mkdir(parents=True)
+    pkg = load_package(pkg_dir)
+    for cam in pkg.meta.cameras:
+        if cam.video:
+            shutil.copy2(pkg_dir / cam.video, bare / cam.video)
+    if (pkg_dir / "templates").is_dir():
+        shutil.copytree(pkg_dir / "templates", bare / "templates")
+    meta = pkg.meta.model_copy(deep=True)
+    meta.hand = None
+    meta.objects = None
+    write_package(bare, meta)
+    return bare
+
+
+def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple[str, ...] = tuple(tt.PERSONS),
+        tasks: tuple[str, ...] = tt.TASKS) -> dict[str, Any]:
+    out = Path(out)
+    train_root, video_root, det_root = out / "train", out / "video", out / "detected"
+    canon = range(1, tt.CANONICAL_REPETITIONS + 1)
+    bad = [r for r in reps if r in canon]
+    if bad:
+        raise ValueError(f"--reps: repetitions {bad} are canonical-layout training repetitions; test ones start at {tt.CANONICAL_REPETITIONS + 1}")
+    pairs: dict[str, list] = {c: [] for c in CONDITIONS}
+    t0 = time.time()
+    jobs = [(p, t, r) for p in persons for t in tasks for r in reps]
+    bar = Progress(len(jobs), desc="video recognition")
+    try:
+        for person in persons:
+            train = []
+            for task in tasks:
+                for rep in canon:
+                    d = _simulated(seed, person, task, rep, train_root, video=False)
+                    pkg = load_package(d, check_videos=False)
+                    train.append((pkg, read_annotations(train_root / "annotations" / f"{pkg.id}.json", pkg.meta.frame_count)))
+            model = TabletopRecognizer.fit(train, camera=TRAIN_CAMERA, seed=seed)
+            for task in tasks:
+                for rep in reps:
+                    d = _simulated(seed, person, task, rep, video_root, video=True)
+                    sid = d.name
+                    det = det_root / sid
+                    if not (det / "sequence.json").exists():
+                        detect_package(_without_observations(d, out / "bare"), det_root)
+                    exact = load_package(d, check_videos=False)
+                    detected = load_package(det, check_videos=False)
+                    ann = read_annotations(video_root / "annotations" / f"{sid}.json", exact.meta.frame_count)
+                    variants = {
+                        "exact": exact,
+                        "video hand": replace(exact, hand=detected.hand),
+                        "video hand + objects": detected,
+                    }
+                    for cond, pkg in variants.items():
+                        for cam in exact.meta.camera_ids:
+                            pairs[cond].append((model.recognize(pkg, cam, seed=seed), ann))
+                    bar.advance()
+    finally:
+        bar.close()
+    report = {c: score_primitives(pairs[c]) for c in CONDITIONS}
+    meta = {"seed": seed, "reps": list(reps), "persons": list(persons), "tasks": list(tasks), "wall_seconds": round(time.time() - t0, 1),
+            "sequences": len(jobs)}
+    (out / "video_recognition.json").write_text(json.dumps({"meta": meta, "reports": report}, indent=1) + "\n", encoding="utf-8")
+    return {"meta": meta, "reports": report}
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lines = ["| observations | PER | S | I | D | truth |", "|---|---|---|---|---|---|"]
+    for cond in CONDITIONS:
+        o = result["reports"][cond]["overall"]
+        lines.append(f"| {cond} | {o['per']:.1f} % | {o['substitution']} | {o['insertion']} | {o['deletion']} | {o['truth']} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="working folder (packages, detections, the JSON report)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--reps", type=int, nargs="+", default=[4, 5])
+    ap.add_argument("--persons", nargs="+", default=list(tuple(tt.PERSONS)))
+    ap.add_argument("--tasks", nargs="+", default=list(tt.TASKS))
+    a = ap.parse_args(argv)
+    unknown = sorted(set(a.persons) - set(tuple(tt.PERSONS))) + sorted(set(a.tasks) - set(tt.TASKS))
+    if unknown:
+        ap.error(f"unknown person(s)/task(s): {', '.join(unknown)} (persons: {', '.join(tuple(tt.PERSONS))}; tasks: {', '.join(tt.TASKS)})")
+    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks))
+    print(format_table(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
