@@ -196,3 +196,16 @@ def test_tabletop_without_objects_or_templates_is_an_error(short_tabletop, tmp_p
     shutil.rmtree(pkg / "templates")
     with pytest.raises(FormatError, match="templates"):
         detect_observations(load_package(pkg))
+
+
+def test_video_recognition_strips_observations_and_checks_repetitions(short_tabletop, tmp_path):
+    """The video-vs-exact experiment recognises what a user uploads: videos and templates, no observations."""
+    from core.vision.video_recognition import _without_observations, run
+
+    pkg_dir, _sim, _ = short_tabletop
+    bare = _without_observations(pkg_dir, tmp_path / "bare")
+    pkg = load_package(bare)
+    assert pkg.hand is None and pkg.objects is None
+    assert (bare / "templates").is_dir() and all((bare / c.video).exists() for c in pkg.meta.cameras)
+    with pytest.raises(ValueError, match="canonical-layout training repetitions"):
+        run(tmp_path / "out", reps=(1, 4))
