@@ -81,7 +81,7 @@ class HandTrackerConfig:
     Sizes scale with the image: ``*_frac`` values are fractions of the image area.
     """
 
-    min_blob_frac: float = 0.0003  # smallest skin blob considered (fraction of image area)
+    min_blob_frac: float = 0.0001  # smallest skin blob considered (fraction of image area; 8 px at 320x240: the visible fragment of a hand behind leaves or what it holds)
     max_blob_frac: float = 0.25  # larger blobs are background that happens to be skin-coloured
     meas_std_px: float = 1.5  # Kalman measurement noise
     accel_std_px: float = 1.5  # Kalman process noise (white acceleration), px / frame^2
