@@ -350,8 +350,8 @@ class HandTracker:
         self._buffer: list[tuple[int, np.ndarray, np.ndarray]] = []  # (frame, BGR, scene gain) while searching
         self._pending: Optional[dict] = None  # a backward pass waiting for its delay
         self._revisions: dict[int, tuple[float, float]] = {}
-        #: per frame, the (hand, root, area) hypotheses of the blobs looked at, for :meth:`smoothed_track`
-        self.candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int]]] = {}
+        #: per frame, the (hand, root, area, cost) hypotheses of the blobs looked at, for :meth:`smoothed_track`
+        self.candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int, float]]] = {}
 
     # -- Kalman filter ----------------------------------------------------------
 
@@ -453,7 +453,10 @@ class HandTracker:
         the forearm piece's distal end is then not the hand, the piece beyond
         it is.  So for each arm end with another blob just beyond it
         (:func:`joined_hands`) the tracker also logs that blob's hand point
-        with this arm's root, and the arm's own end pays ``truncated_end_cost``.
+        with this arm's root (and the arm's own end pays ``truncated_end_cost``,
+        none by default).  With ``motion``, each hypothesis pays ``motion_cost``
+        scaled by how much less it moved over the last ``motion_frames`` frames
+        than the most moving hypothesis of the frame (:meth:`motion_share`).
         """
         hyps: list[tuple[np.ndarray, Optional[np.ndarray], int, float]] = []
         radii: list[float] = []
@@ -885,7 +888,7 @@ def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
     return states
 
 
-def smooth_hand_track(candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int]]], frame_count: int,
+def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
                       cfg: Optional[HandTrackerConfig] = None) -> np.ndarray:
     """The hand through a whole clip, chosen jointly over all frames (offline): Viterbi over the hypotheses.
 
