@@ -262,6 +262,16 @@ def limb_dataset_accuracy(data: str, detected: str) -> list[dict]:
     return rows
 
 
+def _parse_spec(ap: argparse.ArgumentParser, command: str, spec: str) -> tuple[str, str, int]:
+    """``PERSON:TASK:REPETITION`` of the pooled commands."""
+    try:
+        person, task, rep = spec.split(":")
+        return person, task, int(rep)
+    except ValueError:
+        ap.error(f"{command}: {spec!r} is not PERSON:TASK:REPETITION")
+        raise  # ap.error exits; this keeps the type checker content
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="vision accuracy against simulator truth")
     sub = ap.add_subparsers(dest="what", required=True)
@@ -308,11 +318,7 @@ def main(argv=None) -> int:
     elif a.what == "hand-pool":
         errs = []
         for spec in a.specs:
-            try:
-                person, task, rep = spec.split(":")
-                rep = int(rep)
-            except ValueError:
-                ap.error(f"hand-pool: {spec!r} is not PERSON:TASK:REPETITION")
+            person, task, rep = _parse_spec(ap, "hand-pool", spec)
             for cam, r in hand_accuracy(person, task, rep, a.seed).items():
                 e = r["errors"][r["visible_mask"]]
                 errs.append(np.where(np.isfinite(e), e, np.inf))
@@ -333,11 +339,7 @@ def main(argv=None) -> int:
     elif a.what == "objects-pool":
         tot = found = false = events = on_time = 0
         for spec in a.specs:
-            try:
-                person, task, rep = spec.split(":")
-                rep = int(rep)
-            except ValueError:
-                ap.error(f"objects-pool: {spec!r} is not PERSON:TASK:REPETITION")
+            person, task, rep = _parse_spec(ap, "objects-pool", spec)
             res = object_accuracy(person, task, rep, a.seed, fuse=not a.no_fuse)
             for cam, r in res.items():
                 tot, found, false = tot + r["object_frames"], found + r["found"], false + r["false_rows"]

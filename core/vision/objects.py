@@ -598,15 +598,24 @@ class ObjectPresenceTracker:
         self._counts[typ] = self._counts.get(typ, 0) + 1
         return f"{typ}-{self._counts[typ]}"
 
-    def _verify(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray]) -> Optional[bool]:
-        """True: the object is still there; False: it is gone; None: covered by the hand, undecided."""
+    @staticmethod
+    def _patch_at_rest_place(inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray]) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """The frame's pixels at the object's resting box and which of them the hand leaves free; None off the frame."""
         sl = _box_slices(inst.xywh, grey.shape)
         if sl is None:
-            return False
+            return None
         patch = grey[sl].astype(np.float32)
         if patch.shape != inst.patch.shape:
-            return False
+            return None
         seen = np.ones(patch.shape, bool) if cover is None else cover[sl] == 0
+        return patch, seen
+
+    def _verify(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray]) -> Optional[bool]:
+        """True: the object is still there; False: it is gone; None: covered by the hand, undecided."""
+        cut = self._patch_at_rest_place(inst, grey, cover)
+        if cut is None:
+            return False
+        patch, seen = cut
         valid = seen & inst.valid
         if valid.mean() < 1.0 - self.max_cover:
             return None
@@ -726,13 +735,11 @@ class ObjectPresenceTracker:
 
     def _at_rest(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray], level: float) -> bool:
         """Whether a past frame shows the object exactly as at rest (NCC >= ``level`` on the pixels the hand leaves free)."""
-        sl = _box_slices(inst.xywh, grey.shape)
-        if sl is None:
+        cut = self._patch_at_rest_place(inst, grey, cover)
+        if cut is None:
             return False
-        patch = grey[sl].astype(np.float32)
-        if patch.shape != inst.patch.shape:
-            return False
-        valid = inst.valid if cover is None else inst.valid & (cover[sl] == 0)
+        patch, seen = cut
+        valid = inst.valid & seen
         if valid.mean() < 1.0 - self.max_cover:
             return False
         ncc = masked_ncc(patch, inst.patch, valid)
