@@ -165,3 +165,28 @@ def test_track_starts_where_the_limb_is_first_found(clip):
     assert np.all(np.isfinite(est))
     rmse, _ = _rmse_cm(est[5:], truth[5:24])
     assert rmse[1] <= 2.0 and rmse[0] <= 3.0
+
+
+def test_other_skin_is_found_off_the_limb_and_blanked(clip):
+    """The head and the other forearm triangulate as skin spheres away from the tracked limb; blanking them
+    makes their pixels no evidence (NaN probability, zero log-odds) and leaves the limb's separation."""
+    sim, truth, frames, evidence, cfg = clip
+    model = _model(truth[0])
+    ev = evidence.frame(frames[0])
+    spheres = L.other_skin_spheres(ev, sim.cameras, model, truth[0], cfg)
+    assert spheres
+    tip = truth[0][1] + L.TIP_FRACTION * (truth[0][2] - truth[0][1])
+    for X, r, regions in spheres:
+        assert 0.02 < r < 0.25 and len(regions) == len(sim.cameras)
+        t = np.clip(np.dot(X - truth[0][0], tip - truth[0][0]) / np.sum((tip - truth[0][0]) ** 2), 0, 1)
+        assert np.linalg.norm(X - (truth[0][0] + t * (tip - truth[0][0]))) >= 0.05
+    fitter = L.LimbFitter(sim.cameras, model, cfg)
+    before = fitter.score(ev, truth[0])
+    store = L.SkinDistractors(cfg)
+    store.update(spheres)
+    assert not store.spheres()  # one observation is not yet a distractor
+    store.update(spheres)
+    blanked = L.blank_spheres(ev, sim.cameras, store.spheres())
+    assert any(np.isnan(p).any() for p in blanked.prob)
+    assert all(np.all(lo[np.isnan(p)] == 0) for p, lo in zip(blanked.prob, blanked.logodds))
+    assert fitter.score(blanked, truth[0]) > before - 0.1

@@ -149,6 +149,22 @@ class LimbFitConfig:
     length_every: int = 3
     length_quantile: float = 75.0
     length_min_samples: int = 8
+    # other skin (the head and neck, the other forearm): learnt from the sequence as 3D spheres where
+    # skin-coloured blobs the tracked limb does not explain keep triangulating; inside their images the
+    # limb probability is no evidence (a hand at the face must not let the forearm slide onto it)
+    # off by default (0): on the dataset it helped the scratch sequence (11: elbow 11.5 -> 6.5 cm) but made
+    # the face one worse (05: wrist 4.8 -> 7.1 cm, the blanked face leaves the hand without evidence)
+    distractor_every: int = 0  # frames between two looks for other skin (full images); 0: never
+    distractor_min_score: float = 0.85  # the winner's separation needed to trust what the limb does not cover
+    distractor_min_area: int = 150  # pixels of a blob of other skin
+    distractor_max_reproj_px: float = 10.0
+    distractor_limb_margin_px: int = 10  # the limb's projected silhouette grown by this before it is cut out
+    distractor_match_m: float = 0.12  # an observation this close to a known distractor updates it
+    distractor_min_hits: int = 2  # observations before a distractor blanks the evidence
+    distractor_history: int = 7  # its centre and radius: medians of its last observations
+    distractor_radius_scale: float = 1.0  # blanked disc radius over the blob's equivalent radius
+    min_observed_share: float = 0.0  # a fit seeing fewer contour edges than this holds the last pose (0: off; 0.25 with distractors)
+    distractor_pad_px: int = 4  # a distractor's blob grown by this when blanked (its soft rim)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -636,11 +652,18 @@ class LimbFitter:
         """Region separation of K poses (K,): mean probability inside minus in a band 3-6 px outside, averaged over views."""
         poses = np.asarray(poses, dtype=float).reshape(-1, 3, 3)
         total = np.zeros(len(poses))
+        views = np.zeros(len(poses))
         for v, (prob, cam, (uv, nrm)) in enumerate(zip(ev.prob, self.cameras, self._all_contours(poses))):
             inside = _sample(prob, ev.local(v, region_points(self.model, poses, cam)), 0.0)
             band = _sample(prob, ev.local(v, np.concatenate([uv + 3.0 * nrm, uv + 6.0 * nrm], axis=1)), 0.0)
-            total += np.nan_to_num(inside.mean(1) - band.mean(1), nan=-1.0)
-        return total / len(self.cameras)
+            # NaN samples: blanked other skin (:func:`blank_spheres`), no evidence either way
+            n_in, n_band = np.isfinite(inside).sum(1), np.isfinite(band).sum(1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                diff = np.nansum(inside, 1) / n_in - np.nansum(band, 1) / n_band
+            seen = (n_in >= 0.25 * inside.shape[1]) & (n_band >= 0.25 * band.shape[1])
+            total += np.where(seen, diff, 0.0)
+            views += seen
+        return np.where(views > 0, total / np.maximum(views, 1), 0.0)
 
     def score(self, ev: FrameEvidence, pose: np.ndarray) -> float:
         return float(self.scores(ev, pose[None])[0])
@@ -699,7 +722,8 @@ class LimbFitter:
         prior = pose.copy() if prior is None else np.asarray(prior, dtype=float)
         h = 1e-3
         schedule = [(s, False) for s in (search_px or cfg.search_px)] + [(s, True) for s in (cfg.fine_px if fine_px is None else fine_px)]
-        for search, fine in schedule:
+        self.observed_share = 0.0  # share of the contour points with an observed edge in the first iteration
+        for it, (search, fine) in enumerate(schedule):
             theta = pose.reshape(9)
             perturbed = np.repeat(theta[None], 10, axis=0)
             perturbed[1:] += np.eye(9) * h
@@ -713,6 +737,8 @@ class LimbFitter:
                 du = np.einsum("kpi,pi->kp", uv[1:] - uv[0][None], nrm[0]) / h  # d(normal displacement)/d(theta)
                 rows.append(du.T[ok])
                 res.append(off[ok])
+                if it == 0:
+                    self.observed_share += ok.sum() / (len(off) * len(self.cameras))
                 a = np.abs(off[ok])
                 huber = np.where(a <= cfg.huber_px, 1.0, cfg.huber_px / np.maximum(a, 1e-9))
                 wts.append(huber * weight[ok])
@@ -796,6 +822,162 @@ def search_hand(fitter: LimbFitter, ev: FrameEvidence, pose: np.ndarray, cfg: Li
     return refined if fitter.energies(ev, refined[None])[0] >= energy[best] else chosen
 
 
+def other_skin_spheres(ev: FrameEvidence, cameras: Sequence[Camera], model: LimbModel, pose: np.ndarray,
+                       config: LimbFitConfig) -> list[tuple[np.ndarray, float, list]]:
+    """Skin the tracked limb does not explain: 3D spheres (centre, radius in metres) with the blobs' image regions.
+
+    Per view the limb-probability blobs are cut by the limb model's
+    projected silhouette (grown by ``distractor_limb_margin_px``); the
+    remaining blobs (the head and neck, the other forearm) are matched across
+    the views by triangulating their centroids (one blob per view, smallest
+    reprojection error first, each blob used once); the radius is the blobs'
+    equivalent-disc radius at the triangulated depth.  A sphere whose centre
+    lies near the limb's axis is left out (a piece of the limb the model
+    missed).  Returns (centre, radius, per view (uint8 region, its origin)).
+    """
+    cfg = config
+    quads = silhouette_quads(model, pose[None], cameras)  # (V, 1, C, 4, 2)
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.distractor_limb_margin_px + 1,) * 2)
+    per_view = []
+    for v, prob in enumerate(ev.prob):
+        full = np.nan_to_num(prob, nan=0.0)
+        mask = clean_mask((full > 0.5).astype(np.uint8) * 255)
+        limb = np.zeros_like(mask)
+        q = ev.local(v, quads[v, 0])
+        if np.all(np.isfinite(q)):
+            for poly in np.round(q).astype(np.int32):
+                cv2.fillConvexPoly(limb, poly, 255)
+        mask[cv2.dilate(limb, grow) > 0] = 0
+        labels, blobs = find_blobs(mask, cfg.distractor_min_area)
+        per_view.append([(b, labels) for b in blobs[:4]])
+    if any(not b for b in per_view):
+        return []
+    found = []
+    for combo in itertools.product(*(range(len(b)) for b in per_view)):
+        blobs = [per_view[v][i][0] for v, i in enumerate(combo)]
+        uv = np.array([b.centroid + (ev.origins[v] if ev.origins else 0.0) for v, b in enumerate(blobs)])
+        X = triangulate(list(cameras), uv)
+        if not np.all(np.isfinite(X)):
+            continue
+        depths = np.array([float(cam.depth(X)) for cam in cameras])
+        if np.any(depths < 0.5):
+            continue
+        err = float(np.mean([np.linalg.norm(cam.project(X) - u) for cam, u in zip(cameras, uv)]))
+        if err > cfg.distractor_max_reproj_px:
+            continue
+        radius = float(np.mean([math.sqrt(b.area / math.pi) * d / cam.K[0, 0] for b, d, cam in zip(blobs, depths, cameras)]))
+        found.append((err, combo, X, radius))
+    pad = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.distractor_pad_px + 1,) * 2)
+    found.sort(key=lambda c: c[0])
+    used: list[set] = [set() for _ in cameras]
+    tip = pose[1] + TIP_FRACTION * (pose[2] - pose[1])
+    out = []
+    for _, combo, X, radius in found:
+        if any(i in used[v] for v, i in enumerate(combo)):
+            continue
+        for v, i in enumerate(combo):
+            used[v].add(i)
+        axis = tip - pose[0]
+        t = float(np.clip(np.dot(X - pose[0], axis) / max(float(axis @ axis), 1e-12), 0.0, 1.0))
+        if np.linalg.norm(X - (pose[0] + t * axis)) < 0.05:
+            continue
+        regions = []  # per view the blob's pixels (grown a little: its soft rim), full image, with their origin
+        for v, i in enumerate(combo):
+            blob, labels = per_view[v][i]
+            regions.append((cv2.dilate((labels == blob.label).astype(np.uint8), pad),
+                            ev.origins[v] if ev.origins else np.zeros(2)))
+        out.append((X, radius, regions))
+    return out
+
+
+@dataclass
+class SkinDistractors:
+    """Other skin of the scene learnt over the sequence: spheres that keep being observed (:func:`other_skin_spheres`).
+
+    An observation within ``distractor_match_m`` (plus half the radius) of a
+    known sphere updates it (centre and radius: medians of its last
+    ``distractor_history`` observations, so it follows a worker who moves);
+    a sphere counts after ``distractor_min_hits`` observations and is
+    forgotten when it has not been seen for ``forget_looks`` looks.
+    """
+
+    config: LimbFitConfig = field(default_factory=LimbFitConfig)
+    forget_looks: int = 30
+    items: list = field(default_factory=list)
+    looks: int = 0
+
+    def update(self, observations: Sequence[tuple[np.ndarray, float]]) -> None:
+        cfg = self.config
+        self.looks += 1
+        for X, r, regions in observations:
+            best, dist = None, np.inf
+            for it in self.items:
+                d = float(np.linalg.norm(np.median(it["centres"], axis=0) - X))
+                if d < dist:
+                    best, dist = it, d
+            if best is not None and dist <= cfg.distractor_match_m + 0.5 * float(np.median(best["radii"])):
+                best["centres"].append(np.asarray(X, dtype=float))
+                best["radii"].append(float(r))
+                best["hits"] += 1
+                best["seen"] = self.looks
+                best["regions"] = regions
+            else:
+                self.items.append(dict(centres=deque([np.asarray(X, dtype=float)], maxlen=cfg.distractor_history),
+                                       radii=deque([float(r)], maxlen=cfg.distractor_history), hits=1, seen=self.looks,
+                                       regions=regions))
+        self.items = [it for it in self.items if self.looks - it["seen"] <= self.forget_looks]
+
+    def spheres(self) -> list[tuple[np.ndarray, float, list]]:
+        """(centre, radius, the image regions of its latest observation) of every confirmed distractor."""
+        return [(np.median(np.stack(it["centres"]), axis=0), float(np.median(it["radii"])), it["regions"])
+                for it in self.items if it["hits"] >= self.config.distractor_min_hits]
+
+
+def blank_spheres(ev: FrameEvidence, cameras: Sequence[Camera], spheres: Sequence[tuple],
+                  radius_scale: float = 1.0) -> FrameEvidence:
+    """The evidence with the images of other skin (``spheres`` of :meth:`SkinDistractors.spheres`) made no
+    evidence: probability NaN, log-odds 0.
+
+    Where a distractor's latest image regions are known they are blanked
+    (the shape of the head and neck, of the other forearm), else the
+    sphere's projected disc.  A contour point whose edge search crosses such
+    a region has no observation (:func:`edge_offsets` needs a finite
+    profile), the separation ignores its samples and the region energy its
+    pixels; modifies ``ev`` in place.
+    """
+    if not spheres:
+        return ev
+    for v, cam in enumerate(cameras):
+        prob = ev.prob[v]
+        h, w = prob.shape
+        o = np.round(ev.origins[v]).astype(int) if ev.origins else np.zeros(2, int)
+        mask = np.zeros(prob.shape, np.uint8)
+        for X, r, *rest in spheres:
+            regions = rest[0] if rest else None
+            if regions is not None and v < len(regions):
+                region, origin = regions[v]
+                dx, dy = int(o[0] - round(origin[0])), int(o[1] - round(origin[1]))
+                sub = region[max(dy, 0):max(dy, 0) + h, max(dx, 0):max(dx, 0) + w]
+                ys, xs = max(-dy, 0), max(-dx, 0)
+                sub = sub[:h - ys, :w - xs]
+                mask[ys:ys + sub.shape[0], xs:xs + sub.shape[1]] |= sub
+                continue
+            depth = float(cam.depth(X))
+            if depth <= 0.1:
+                continue
+            c = ev.local(v, cam.project(X))
+            if not np.all(np.isfinite(c)):
+                continue
+            rad = radius_scale * r * cam.K[0, 0] / depth
+            cv2.circle(mask, (int(round(c[0])), int(round(c[1]))), int(round(rad)), 1, -1)
+        if mask.any():
+            hit = mask.astype(bool)
+            prob[hit] = np.nan
+            if ev.logodds:
+                ev.logodds[v][hit] = 0.0
+    return ev
+
+
 @dataclass
 class _Hypothesis:
     pose: np.ndarray
@@ -854,6 +1036,7 @@ class LimbTracker:
         self.forearm_samples: list[float] = []
         self.recent_scores: deque = deque(maxlen=self.config.typical_frames)
         self.last_redetection = -(10**9)
+        self.distractors = SkinDistractors(self.config)
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
         """A fitted pose is kept only if it moved at most ``max_jump_m`` and kept its segment lengths."""
@@ -870,9 +1053,14 @@ class LimbTracker:
         cfg = self.config
         preds = [h.pose + (h.velocity if k == 0 else 0.0) for k, h in enumerate(self.hyps)]
         rois = limb_roi(self.cameras, preds + [h.pose for h in self.hyps], cfg.roi_margin_px)
-        maps = self.evidence.frame(frames, rois)
+        maps = blank_spheres(self.evidence.frame(frames, rois), self.cameras, self.distractors.spheres(),
+                             cfg.distractor_radius_scale)
         for k, (hyp, pred) in enumerate(zip(self.hyps, preds)):
             new = self.fitter.fit(maps, pred, pred)
+            if self.fitter.observed_share < cfg.min_observed_share:
+                # hardly any edge seen (the limb inside other skin, hidden): hold the pose, no extrapolation
+                hyp.velocity = np.zeros((3, 3))
+                continue
             new = search_hand(self.fitter, maps, new, cfg, cfg.axial_search_m)
             if not self._plausible(new, hyp.pose):
                 new = hyp.pose.copy()  # a diverged fit: hold the last pose, the other hypothesis may carry on
@@ -912,6 +1100,8 @@ class LimbTracker:
             if hyp.behind >= cfg.reseed_frames:
                 hyp.pose, hyp.velocity, hyp.behind = win.pose.copy(), win.velocity.copy(), 0
         self.last_score = win.score
+        if cfg.distractor_every > 0 and self.frame_index % cfg.distractor_every == 0 and self.low_frames == 0 and win.score >= cfg.distractor_min_score:
+            self.distractors.update(other_skin_spheres(self.evidence.frame(frames), self.cameras, self.model, win.pose, cfg))
         if self.frame_index < cfg.length_frames and self.frame_index % cfg.length_every == 0 and win.score > cfg.lost_score:
             self._measure_forearm(maps, win.pose)
         self.frame_index += 1
@@ -930,7 +1120,7 @@ class LimbTracker:
 
     def _redetect(self, frames: Sequence[np.ndarray]) -> Optional[tuple[np.ndarray, float]]:
         """The limb found afresh from the whole images (as at initialisation) and fitted with the known lengths."""
-        maps = self.evidence.frame(frames)
+        maps = blank_spheres(self.evidence.frame(frames), self.cameras, self.distractors.spheres(), self.config.distractor_radius_scale)
         m = self.model
         best = None
         for tip, elbow in itertools.chain.from_iterable(((c, c[::-1]) for c in limb_candidates_from_maps(maps.prob, self.cameras))):
