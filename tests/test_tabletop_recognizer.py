@@ -188,3 +188,20 @@ def test_top_down_start_prior_allows_only_predicted_primitives(model):
             if n != BACKGROUND and reported_symbol(n) not in predicted:
                 assert p == 0.0
         assert prior.sum() == pytest.approx(1.0)
+
+
+def test_top_down_repeat_keeps_the_last_detection_possible(model):
+    """A premature detection must not block the real one: with top_down_repeat the last primitive may start once more."""
+    for typ, names in model.object_primitives_.items():
+        for name in names:
+            sym = reported_symbol(name)
+            if sym in model.tasks_.predict_next([sym], skip=1):
+                continue  # the task data already allow a repeat here
+            kinds = [k for k in ("enter", "appear") if model.segment_prior(typ, k, [], False)[0][model.tables(typ).names.index(name)] > 0]
+            if not kinds:
+                continue
+            i = model.tables(typ).names.index(name)
+            assert model.segment_prior(typ, kinds[0], [sym], True, 1, True)[0][i] > 0
+            assert model.segment_prior(typ, kinds[0], [sym], True, 1, False)[0][i] == 0
+            return
+    pytest.skip("no primitive whose repeat the task data exclude")

@@ -138,6 +138,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "scaling": True,
     "top_down": True,  # Li et al. Fig. 1a: the task layer's prediction restricts which primitives particles start
     "top_down_skip": 1,  # the top-down prediction tolerates this many missed primitives
+    "top_down_repeat": True,  # ... and a premature detection of the last one (it stays possible once more)
     "seed": 0,
     "max_per_segment": 0,  # 0: each primitive at most once per segment, any number of different ones
     "detection": "auto",  # "auto": each primitive's calibrated rule; "peak": at the highest Pend of the segment; "first": at the first crossing; "last": where the Pend run around the peak falls below the threshold; "exit": detected as by "peak", stamped at the hand's exit from the vicinity plus the learned offset
@@ -643,7 +644,7 @@ class TabletopRecognizer(Recognizer):
         if unknown:
             raise ValueError(f"unknown tabletop parameter(s): {', '.join(unknown)} (known: {', '.join(RUN_DEFAULTS)})")
         p = {**RUN_DEFAULTS, **params}
-        for k in ("scaling", "top_down", "follow_exit"):
+        for k in ("scaling", "top_down", "top_down_repeat", "follow_exit"):
             if isinstance(p[k], str):
                 p[k] = p[k].lower() in ("1", "true", "yes")
         fp = FilterParams(n_particles=int(p["N"]), n_fresh=int(p["M"]), threshold=float(p["threshold"]), theta_low=float(p["theta_low"]),
@@ -652,7 +653,8 @@ class TabletopRecognizer(Recognizer):
         fp.validate()
         return fp, p
 
-    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool, top_down_skip: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def segment_prior(self, obj_type: str, kind: str, detected: list[str], top_down: bool, top_down_skip: int = 1,
+                      top_down_repeat: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The probabilities with which particles start each model of an object's filter in a new segment:
         ``(first frame, later restarts)``.
 
@@ -667,7 +669,8 @@ class TabletopRecognizer(Recognizer):
           tried: more insertions.)  Uniform without training counts.
         - Top-down path (Li et al. Fig. 1a, ``top_down=True``): primitives the
           task layer does not predict next get probability 0 (the prediction
-          tolerates ``top_down_skip`` missed primitives); when it predicts
+          tolerates ``top_down_skip`` missed primitives and, with
+          ``top_down_repeat``, a premature detection of the last one); when it predicts
           none of this object's primitives, only the filler model starts
           (without one, all stay possible).
         """
@@ -694,6 +697,10 @@ class TabletopRecognizer(Recognizer):
             prior = np.ones(len(names))
         if top_down and self.tasks_ is not None:
             predicted = self.tasks_.predict_next(detected, skip=int(top_down_skip))
+            if top_down_repeat and detected:
+                # the last detection may have come too early (an approach that left and re-entered the
+                # vicinity): it stays possible once more, as skip tolerates a missed one
+                predicted = predicted | {detected[-1]}
             is_bg = np.array([n == BACKGROUND for n in names])
             if predicted and (is_bg.any() or any(reported_symbol(n) in predicted for n in names if n != BACKGROUND)):
                 # nothing of this object predicted: with a filler model only the filler may start (a pass-by)
@@ -828,7 +835,8 @@ class TabletopRecognizer(Recognizer):
                     filters[i] = ParticleFilter(self.tables(typ), fp, rng)
                 pf = filters[i]
                 if new_segment:
-                    pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"]), int(p["top_down_skip"])))
+                    pf.reset(*self.segment_prior(typ, segment_start_kind(th.track, t), detected, bool(p["top_down"]), int(p["top_down_skip"]),
+                                                 bool(p["top_down_repeat"])))
                     prior_seen[i] = len(detected)
                     fired[i] = set()
                     peaks[i] = {}
@@ -836,7 +844,8 @@ class TabletopRecognizer(Recognizer):
                     exit_rule[i] = set()
                 elif p["top_down"] and prior_seen.get(i) != len(detected):
                     # the task layer's prediction moved on during this segment: later restarts follow it
-                    pf.set_restart_prior(self.segment_prior(typ, segment_start_kind(th.track, int(seg_start[i][t])), detected, True, int(p["top_down_skip"]))[1])
+                    pf.set_restart_prior(self.segment_prior(typ, segment_start_kind(th.track, int(seg_start[i][t])), detected, True, int(p["top_down_skip"]),
+                                                           bool(p["top_down_repeat"]))[1])
                     prior_seen[i] = len(detected)
                 segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
                 if th.valid[t]:
