@@ -3,11 +3,13 @@
 ``python -m core.vision.video_recognition --out DIR [--seed 1] [--reps 4 5] [--persons p1 p2] [--tasks ...]``
 
 Li et al.'s protocol as in ``actrec experiment tabletop``: person-specific
-models trained on camera 2 of the canonical-layout repetitions (no video
-needed: the simulator's exact observations, as the paper trained on labelled
-data), tested on all four cameras of the chosen later repetitions, whose
-packages are rendered with video.  Each test package is recognised three
-times:
+models trained on camera 2 of the canonical-layout repetitions, tested on all
+four cameras of the chosen later repetitions, whose packages are rendered
+with video.  With ``--train-from same`` (default) the training repetitions are
+rendered and detected too and every condition's models learn from
+observations of its own kind (Li et al. trained on their own tracker's
+output); ``--train-from exact`` trains all conditions on the simulator's
+exact observations.  Each test package is recognised three times:
 
 - ``exact``: the simulator's ``hand2d.csv`` and ``objects.csv``;
 - ``video hand``: the hand detected from the video, the exact objects;
@@ -19,7 +21,7 @@ rerun (the detection is the slow part: a few minutes per package).  The
 sequences are the ones of the default dataset of the same seed
 (``core.sim.tabletop.simulate_sequence``), so ``exact`` agrees with the
 experiment's figures for those repetitions.  Prints a table and writes
-``DIR/video_recognition.json``.
+``DIR/video_recognition_<train-from>.json``.
 """
 
 from __future__ import annotations
@@ -77,52 +79,64 @@ def _without_observations(pkg_dir: Path, root: Path) -> Path:
     return bare
 
 
+def _variants(video_root: Path, det_root: Path, bare_root: Path, sid_dir: Path) -> dict[str, Any]:
+    """The three observation kinds of one rendered package (detecting it once, cached under ``det_root``)."""
+    det = det_root / sid_dir.name
+    if not (det / "sequence.json").exists():
+        detect_package(_without_observations(sid_dir, bare_root), det_root)
+    exact = load_package(sid_dir, check_videos=False)
+    detected = load_package(det, check_videos=False)
+    return {"exact": exact, "video hand": replace(exact, hand=detected.hand), "video hand + objects": detected}
+
+
 def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple[str, ...] = tuple(tt.PERSONS),
-        tasks: tuple[str, ...] = tt.TASKS) -> dict[str, Any]:
+        tasks: tuple[str, ...] = tt.TASKS, train_from: str = "same") -> dict[str, Any]:
+    """``train_from="same"``: each condition's models are trained on the training sequences' observations of
+    the same kind (rendered and detected like the test ones: what a user of the tool does); ``"exact"``: all
+    conditions use the models trained on the simulator's exact observations."""
+    if train_from not in ("same", "exact"):
+        raise ValueError(f"train_from must be 'same' or 'exact', got {train_from!r}")
     out = Path(out)
-    train_root, video_root, det_root = out / "train", out / "video", out / "detected"
+    video_root, det_root, bare_root = out / "video", out / "detected", out / "bare"
     canon = range(1, tt.CANONICAL_REPETITIONS + 1)
     bad = [r for r in reps if r in canon]
     if bad:
         raise ValueError(f"--reps: repetitions {bad} are canonical-layout training repetitions; test ones start at {tt.CANONICAL_REPETITIONS + 1}")
     pairs: dict[str, list] = {c: [] for c in CONDITIONS}
     t0 = time.time()
-    jobs = [(p, t, r) for p in persons for t in tasks for r in reps]
+    jobs = [(p, t, r) for p in persons for t in tasks for r in list(canon) * (train_from == "same") + list(reps)]
     bar = Progress(len(jobs), desc="video recognition")
     try:
         for person in persons:
-            train = []
+            train: dict[str, list] = {c: [] for c in CONDITIONS}
             for task in tasks:
                 for rep in canon:
-                    d = _simulated(seed, person, task, rep, train_root, video=False)
-                    pkg = load_package(d, check_videos=False)
-                    train.append((pkg, read_annotations(train_root / "annotations" / f"{pkg.id}.json", pkg.meta.frame_count)))
-            model = TabletopRecognizer.fit(train, camera=TRAIN_CAMERA, seed=seed)
+                    if train_from == "same":
+                        d = _simulated(seed, person, task, rep, video_root, video=True)
+                        kinds = _variants(video_root, det_root, bare_root, d)
+                        bar.advance()
+                    else:
+                        d = _simulated(seed, person, task, rep, out / "train", video=False)
+                        kinds = {c: load_package(d, check_videos=False) for c in CONDITIONS}
+                    ann = read_annotations(d.parent / "annotations" / f"{d.name}.json", kinds["exact"].meta.frame_count)
+                    for c in CONDITIONS:
+                        train[c].append((kinds[c], ann))
+            models = {c: TabletopRecognizer.fit(train[c], camera=TRAIN_CAMERA, seed=seed) for c in CONDITIONS}
             for task in tasks:
                 for rep in reps:
                     d = _simulated(seed, person, task, rep, video_root, video=True)
-                    sid = d.name
-                    det = det_root / sid
-                    if not (det / "sequence.json").exists():
-                        detect_package(_without_observations(d, out / "bare"), det_root)
-                    exact = load_package(d, check_videos=False)
-                    detected = load_package(det, check_videos=False)
-                    ann = read_annotations(video_root / "annotations" / f"{sid}.json", exact.meta.frame_count)
-                    variants = {
-                        "exact": exact,
-                        "video hand": replace(exact, hand=detected.hand),
-                        "video hand + objects": detected,
-                    }
-                    for cond, pkg in variants.items():
-                        for cam in exact.meta.camera_ids:
-                            pairs[cond].append((model.recognize(pkg, cam, seed=seed), ann))
+                    kinds = _variants(video_root, det_root, bare_root, d)
+                    ann = read_annotations(video_root / "annotations" / f"{d.name}.json", kinds["exact"].meta.frame_count)
+                    for cond, pkg in kinds.items():
+                        for cam in pkg.meta.camera_ids:
+                            pairs[cond].append((models[cond].recognize(pkg, cam, seed=seed), ann))
                     bar.advance()
     finally:
         bar.close()
     report = {c: score_primitives(pairs[c]) for c in CONDITIONS}
-    meta = {"seed": seed, "reps": list(reps), "persons": list(persons), "tasks": list(tasks), "wall_seconds": round(time.time() - t0, 1),
-            "sequences": len(jobs)}
-    (out / "video_recognition.json").write_text(json.dumps({"meta": meta, "reports": report}, indent=1) + "\n", encoding="utf-8")
+    meta = {"seed": seed, "reps": list(reps), "persons": list(persons), "tasks": list(tasks), "train_from": train_from,
+            "wall_seconds": round(time.time() - t0, 1), "test_sequences": len(persons) * len(tasks) * len(reps)}
+    (out / f"video_recognition_{train_from}.json").write_text(json.dumps({"meta": meta, "reports": report}, indent=1) + "\n", encoding="utf-8")
     return {"meta": meta, "reports": report}
 
 
@@ -141,11 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, nargs="+", default=[4, 5])
     ap.add_argument("--persons", nargs="+", default=list(tuple(tt.PERSONS)))
     ap.add_argument("--tasks", nargs="+", default=list(tt.TASKS))
+    ap.add_argument("--train-from", choices=("same", "exact"), default="same",
+                    help="same: train each condition on detected training sequences of its kind; exact: on the simulator's observations")
     a = ap.parse_args(argv)
     unknown = sorted(set(a.persons) - set(tuple(tt.PERSONS))) + sorted(set(a.tasks) - set(tt.TASKS))
     if unknown:
         ap.error(f"unknown person(s)/task(s): {', '.join(unknown)} (persons: {', '.join(tuple(tt.PERSONS))}; tasks: {', '.join(tt.TASKS)})")
-    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks))
+    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks), a.train_from)
     print(format_table(res))
     return 0
 
