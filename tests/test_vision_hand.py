@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, joined_hands, locate_hand,
-                                     smooth_hand_track, track_hand)
+from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, extend_hidden_hands, joined_hands,
+                                     locate_hand, scene_sample_frames, smooth_hand_track, track_hand)
 from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
 W, H = 320, 240
@@ -310,3 +310,57 @@ def test_a_pausing_arm_stays_foreground_for_nearly_two_seconds():
     moving_area = np.median([o.blob_area for o in obs[n_move - 5:n_move]])
     assert obs[-1].measured and obs[-1].blob_area / moving_area > 0.8
     assert np.linalg.norm(np.subtract(obs[-1].xy, path[-1])) < 3.0
+
+
+def _arm_track(lengths, areas, root=(100.0, 60.0), axis=(0.6, 0.8)):
+    """Hand points at ``lengths`` along a fixed arm axis from a fixed root, with their blobs' areas."""
+    lengths = np.asarray(lengths, float)
+    roots = np.tile(np.array(root), (len(lengths), 1))
+    return roots + lengths[:, None] * np.array(axis), roots, np.asarray(areas, float)
+
+
+def test_a_hand_hidden_behind_what_it_holds_is_predicted_along_the_visible_arm():
+    """The arm's blob suddenly ends 18 px short and loses the hand's pixels for 10 frames: the hand is put on
+    the arm's axis at the length it had; at the clip start (hidden until it appears) at the later length."""
+    cfg = HandTrackerConfig()
+    lengths = [30.0] * 10 + [12.0] * 10 + [30.0] * 10
+    areas = [300] * 10 + [190] * 10 + [300] * 10
+    hands, roots, area = _arm_track(lengths, areas)
+    out = extend_hidden_hands(hands, roots, area, cfg)
+    full = roots + 30.0 * np.array([0.6, 0.8])
+    assert np.abs(out - full).max() < 1e-6
+    # hidden from the first frame: the backward pass predicts it from the length after it appears
+    hands, roots, area = _arm_track([12.0] * 8 + [28.0] * 8, [200] * 8 + [320] * 8)
+    out = extend_hidden_hands(hands, roots, area, cfg)
+    assert np.abs(out[:8] - (roots[:8] + 28.0 * np.array([0.6, 0.8]))).max() < 1e-6
+    # through the joint path too: a single arm hypothesis per frame
+    hands, roots, area = _arm_track(lengths, areas)
+    log = {t: [(hands[t], roots[t], int(area[t]))] for t in range(len(lengths))}
+    assert np.abs(smooth_hand_track(log, len(lengths), cfg)[10:20] - full[10:20]).max() < 1e-6
+
+
+def test_an_arm_that_shortens_gradually_or_keeps_its_pixels_is_not_extended():
+    cfg = HandTrackerConfig()
+    # turning towards the camera: 30 -> 12 px over 10 frames
+    lengths = list(np.linspace(30.0, 12.0, 10)) + [12.0] * 10
+    hands, roots, area = _arm_track(lengths, np.linspace(300, 190, 20))
+    assert np.abs(extend_hidden_hands(hands, roots, area, cfg) - hands).max() < 1e-9
+    # a sudden drop without losing pixels (the path moved to another piece of skin): not a hidden hand
+    hands, roots, area = _arm_track([30.0] * 10 + [12.0] * 10, [300] * 20)
+    assert np.abs(extend_hidden_hands(hands, roots, area, cfg) - hands).max() < 1e-9
+
+
+def test_while_coasting_the_joint_path_sees_the_whole_frame():
+    """The hand jumps out of the tracking region: the causal tracker coasts, but the frame's hypotheses still hold it."""
+    n = 32
+    bg = textured_background(8)
+    path = np.stack([np.linspace(60, 110, n), np.full(n, 120.0)], axis=1)
+    path[26:] = (260.0, 120.0)
+    frames = [draw_scene(bg, path[i], distractor_xy=None, noise_seed=i) for i in range(n)]
+    scene = median_scene([frames[i] for i in scene_sample_frames(20)], AdaptiveSkinModel())
+    for full_frame in (True, False):
+        tracker = HandTracker(W, H, HandTrackerConfig(coast_log_full_frame=full_frame), scene=scene)
+        obs = [tracker.step(f) for f in frames]
+        assert obs[26].status == TrackStatus.OCCLUDED
+        near = [np.linalg.norm(h[0] - path[26]) < 5.0 for h in tracker.candidate_log.get(26, [])]
+        assert any(near) == full_frame

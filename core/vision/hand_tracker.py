@@ -134,7 +134,12 @@ class HandTrackerConfig:
     motion_radii: float = 1.5  # a hypothesis' motion: share of recently changed pixels within this many hand half-widths ...
     motion_min_share: float = 0.15  # ... compared (when the most moving one reaches this share) ...
     motion_cost: float = 3.0  # ... at this cost per frame for no motion relative to the most moving hypothesis of the frame
+    hidden_drop_frac: float = 0.35  # joint path: an arm that shortens by this fraction of its length ...
+    hidden_drop_px: float = 6.0  # ... and at least this much ...
+    hidden_drop_frames: int = 3  # ... against its longest over this many frames ...
+    hidden_area_frac: float = 0.15  # ... while its blob loses this fraction of its area has its hand hidden beyond its end (extend_hidden_hands)
     smooth_fill_frames: int = 10  # gaps of the joint path up to this long are interpolated (a hand hidden behind what it holds)
+    coast_log_full_frame: bool = True  # while coasting, the joint path gets the hypotheses of the whole frame (a fast hand leaves the tracking region)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
     backfill_gate_px: float = 10.0  # the backward pass follows blobs within this distance
@@ -352,6 +357,7 @@ class HandTracker:
         self._revisions: dict[int, tuple[float, float]] = {}
         #: per frame, the (hand, root, area, cost) hypotheses of the blobs looked at, for :meth:`smoothed_track`
         self.candidate_log: dict[int, list[tuple[np.ndarray, Optional[np.ndarray], int, float]]] = {}
+        self._logged_geoms: list[ArmGeometry] = []  # the blobs behind this frame's log (tracking)
 
     # -- Kalman filter ----------------------------------------------------------
 
@@ -430,6 +436,8 @@ class HandTracker:
                 region = (0, 0, self.width, self.height)
                 labels, blobs = self._segment(frame_bgr, region)
                 obs = self._track(labels, blobs, region, final=True)
+            if not obs.measured and self.cfg.coast_log_full_frame and region != (0, 0, self.width, self.height):
+                self._log_full_frame(frame_bgr, region)
         self._region, self._labels = region, labels
         self._maybe_adapt(frame_bgr, labels, region, obs)
         if self.scene.update_due:
@@ -438,6 +446,15 @@ class HandTracker:
         if self._pending is not None and self.frame >= self._pending["due"]:
             self._run_backfill()
         return obs
+
+    def _log_full_frame(self, frame_bgr: np.ndarray, region: tuple[int, int, int, int]) -> None:
+        """Add the blobs wholly outside the tracking ``region`` to this frame's hypotheses (the hand may have left it)."""
+        labels, blobs = self._segment(frame_bgr, (0, 0, self.width, self.height))
+        x0, y0, x1, y1 = region
+        outside = [b for b in blobs if b.bbox[0] >= x1 or b.bbox[1] >= y1 or b.bbox[0] + b.bbox[2] <= x0 or b.bbox[1] + b.bbox[3] <= y0]
+        if outside:
+            shape = (self.height, self.width)
+            self._log_candidates(self.frame, self._logged_geoms + [arm_geometry(labels, b, shape, self.cfg) for b in outside])
 
     def finish(self) -> None:
         """Run a backward pass that is still waiting (call after the last frame)."""
@@ -666,6 +683,7 @@ class HandTracker:
             kf.x, kf.P = x_prior, P_prior  # redo on the full frame
             return None
         self._log_candidates(self.frame, log)
+        self._logged_geoms = log
         if best is not None:
             _, g, i = best
             i = self._check_end_swap(g, i)
@@ -888,6 +906,55 @@ def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
     return states
 
 
+def extend_hidden_hands(hands: np.ndarray, roots: np.ndarray, areas: np.ndarray, cfg: HandTrackerConfig) -> np.ndarray:
+    """Hands hidden behind what they hold or a standing object, predicted from the visible arm.
+
+    ``hands``, ``roots``: (T, 2) hand point and arm root of the joint path
+    (NaN where there is none or the blob is compact), ``areas``: (T,) the
+    skin pixels of its blob.  A hand that goes behind something leaves the
+    forearm's skin blob ending short of it: the arm's length ``|hand - root|``
+    drops within a frame or two and the blob loses the hand's pixels, while
+    an arm that turns towards the camera shortens gradually and a path that
+    moves to another blob need not shrink.  So when the length falls below
+    ``(1 - hidden_drop_frac)`` of the longest of the previous
+    ``hidden_drop_frames`` frames (and by ``hidden_drop_px`` at least) and
+    the area below ``(1 - hidden_area_frac)`` of that frame's, the hand is taken on the visible arm's axis at that earlier length, for as
+    long as the arm stays that short.  The same runs backwards in time (a
+    hand hidden at the start of the clip, or until it reappears); where both
+    passes predict a frame, at the mean of their lengths.  Returns a copy.
+    """
+    n = len(hands)
+    length = np.where(np.isfinite(roots[:, 0]), np.linalg.norm(hands - roots, axis=1), np.nan)
+    sums, counts = np.zeros(n), np.zeros(n)
+    for order in (range(n), range(n - 1, -1, -1)):
+        ref = math.nan
+        history: list[tuple[float, float]] = []  # (length, area) of the arm's recent frames with its hand in view
+        for t in order:
+            if not np.isfinite(length[t]):
+                ref, history = math.nan, []  # no arm: nothing to continue
+                continue
+            if np.isfinite(ref) and length[t] < (1.0 - cfg.hidden_drop_frac) * ref:
+                sums[t] += ref
+                counts[t] += 1
+                continue
+            ref = math.nan
+            recent = history[-cfg.hidden_drop_frames:]
+            if recent:
+                top, top_area = max(recent)
+                if length[t] < (1.0 - cfg.hidden_drop_frac) * top and top - length[t] >= cfg.hidden_drop_px \
+                        and areas[t] < (1.0 - cfg.hidden_area_frac) * top_area:
+                    ref = top
+                    sums[t] += ref
+                    counts[t] += 1
+                    continue
+            history.append((float(length[t]), float(areas[t])))
+    out = hands.copy()
+    for t in np.nonzero(counts)[0]:
+        axis = hands[t] - roots[t]
+        out[t] = roots[t] + axis / max(float(length[t]), 1e-6) * (sums[t] / counts[t])
+    return out
+
+
 def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
                       cfg: Optional[HandTrackerConfig] = None) -> np.ndarray:
     """The hand through a whole clip, chosen jointly over all frames (offline): Viterbi over the hypotheses.
@@ -914,7 +981,9 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
     Swapping hand and root costs two jumps of the arm's length, so a path
     keeps one assignment along a stretch of frames and the weak per-frame
     prior decides it for the whole stretch -- the causal tracker has to decide
-    it at once.  Gaps of at most ``smooth_fill_frames`` between stretches with
+    it at once.  Where the chosen arm suddenly ends short of where its hand
+    was, the hand is predicted along the arm (:func:`extend_hidden_hands`).
+    Gaps of at most ``smooth_fill_frames`` between stretches with
     a hand are filled by linear interpolation.  Returns (T, 2) positions, NaN
     where the path has no hand.
     """
@@ -922,9 +991,15 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
     frames_hyps = [candidate_log.get(t, []) for t in range(frame_count)]
     states = _viterbi_hands(frames_hyps, cfg)
     out = np.full((frame_count, 2), np.nan)
+    roots = np.full((frame_count, 2), np.nan)
+    areas = np.zeros(frame_count)
     for t, k in enumerate(states):
         if k > 0:
             out[t] = frames_hyps[t][k - 1][0]
+            areas[t] = frames_hyps[t][k - 1][2]
+            if frames_hyps[t][k - 1][1] is not None:
+                roots[t] = frames_hyps[t][k - 1][1]
+    out = extend_hidden_hands(out, roots, areas, cfg)
     # short gaps between stretches with a hand: linear interpolation
     known = np.nonzero(np.isfinite(out[:, 0]))[0]
     for a, b in zip(known[:-1], known[1:]):
