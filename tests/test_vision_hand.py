@@ -321,7 +321,8 @@ def _arm_track(lengths, areas, root=(100.0, 60.0), axis=(0.6, 0.8)):
 
 def test_a_hand_hidden_behind_what_it_holds_is_predicted_along_the_visible_arm():
     """The arm's blob suddenly ends 18 px short and loses the hand's pixels for 10 frames: the hand is put on
-    the arm's axis at the length it had; at the clip start (hidden until it appears) at the later length."""
+    the arm's axis at the length it had; at the clip start (hidden until it appears) at the later length.
+    The joint path does it only with ``predict_hidden_hands`` (off by default)."""
     cfg = HandTrackerConfig()
     lengths = [30.0] * 10 + [12.0] * 10 + [30.0] * 10
     areas = [300] * 10 + [190] * 10 + [300] * 10
@@ -336,7 +337,8 @@ def test_a_hand_hidden_behind_what_it_holds_is_predicted_along_the_visible_arm()
     # through the joint path too: a single arm hypothesis per frame
     hands, roots, area = _arm_track(lengths, areas)
     log = {t: [(hands[t], roots[t], int(area[t]))] for t in range(len(lengths))}
-    assert np.abs(smooth_hand_track(log, len(lengths), cfg)[10:20] - full[10:20]).max() < 1e-6
+    assert np.abs(smooth_hand_track(log, len(lengths), HandTrackerConfig(predict_hidden_hands=True))[10:20] - full[10:20]).max() < 1e-6
+    assert np.abs(smooth_hand_track(log, len(lengths), cfg)[10:20] - hands[10:20]).max() < 1e-6  # off by default
 
 
 def test_an_arm_that_shortens_gradually_or_keeps_its_pixels_is_not_extended():

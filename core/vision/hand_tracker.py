@@ -134,7 +134,8 @@ class HandTrackerConfig:
     motion_radii: float = 1.5  # a hypothesis' motion: share of recently changed pixels within this many hand half-widths ...
     motion_min_share: float = 0.15  # ... compared (when the most moving one reaches this share) ...
     motion_cost: float = 3.0  # ... at this cost per frame for no motion relative to the most moving hypothesis of the frame
-    hidden_drop_frac: float = 0.35  # joint path: an arm that shortens by this fraction of its length ...
+    predict_hidden_hands: bool = False  # joint path: predict hands hidden beyond the arm's end (extend_hidden_hands; off: it helps some clips and costs 8 points on held-out ones)
+    hidden_drop_frac: float = 0.35  # an arm that shortens by this fraction of its length ...
     hidden_drop_px: float = 6.0  # ... and at least this much ...
     hidden_drop_frames: int = 3  # ... against its longest over this many frames ...
     hidden_area_frac: float = 0.15  # ... while its blob loses this fraction of its area has its hand hidden beyond its end (extend_hidden_hands)
@@ -981,8 +982,9 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
     Swapping hand and root costs two jumps of the arm's length, so a path
     keeps one assignment along a stretch of frames and the weak per-frame
     prior decides it for the whole stretch -- the causal tracker has to decide
-    it at once.  Where the chosen arm suddenly ends short of where its hand
-    was, the hand is predicted along the arm (:func:`extend_hidden_hands`).
+    it at once.  With ``predict_hidden_hands``, where the chosen arm suddenly
+    ends short of where its hand was, the hand is predicted along the arm
+    (:func:`extend_hidden_hands`).
     Gaps of at most ``smooth_fill_frames`` between stretches with
     a hand are filled by linear interpolation.  Returns (T, 2) positions, NaN
     where the path has no hand.
@@ -999,7 +1001,8 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
             areas[t] = frames_hyps[t][k - 1][2]
             if frames_hyps[t][k - 1][1] is not None:
                 roots[t] = frames_hyps[t][k - 1][1]
-    out = extend_hidden_hands(out, roots, areas, cfg)
+    if cfg.predict_hidden_hands:
+        out = extend_hidden_hands(out, roots, areas, cfg)
     # short gaps between stretches with a hand: linear interpolation
     known = np.nonzero(np.isfinite(out[:, 0]))[0]
     for a, b in zip(known[:-1], known[1:]):
