@@ -321,8 +321,7 @@ def _arm_track(lengths, areas, root=(100.0, 60.0), axis=(0.6, 0.8)):
 
 def test_a_hand_hidden_behind_what_it_holds_is_predicted_along_the_visible_arm():
     """The arm's blob suddenly ends 18 px short and loses the hand's pixels for 10 frames: the hand is put on
-    the arm's axis at the length it had; at the clip start (hidden until it appears) at the later length.
-    The joint path does it only with ``predict_hidden_hands`` (off by default)."""
+    the arm's axis at the length it had; at the clip start (hidden until it appears) at the later length."""
     cfg = HandTrackerConfig()
     lengths = [30.0] * 10 + [12.0] * 10 + [30.0] * 10
     areas = [300] * 10 + [190] * 10 + [300] * 10
@@ -331,14 +330,15 @@ def test_a_hand_hidden_behind_what_it_holds_is_predicted_along_the_visible_arm()
     full = roots + 30.0 * np.array([0.6, 0.8])
     assert np.abs(out - full).max() < 1e-6
     # hidden from the first frame: the backward pass predicts it from the length after it appears
-    hands, roots, area = _arm_track([12.0] * 8 + [28.0] * 8, [200] * 8 + [320] * 8)
+    hands, roots, area = _arm_track([12.0] * 6 + [28.0] * 10, [200] * 6 + [320] * 10)
     out = extend_hidden_hands(hands, roots, area, cfg)
-    assert np.abs(out[:8] - (roots[:8] + 28.0 * np.array([0.6, 0.8]))).max() < 1e-6
+    assert np.abs(out[:6] - (roots[:6] + 28.0 * np.array([0.6, 0.8]))).max() < 1e-6
     # through the joint path too: a single arm hypothesis per frame
     hands, roots, area = _arm_track(lengths, areas)
     log = {t: [(hands[t], roots[t], int(area[t]))] for t in range(len(lengths))}
-    assert np.abs(smooth_hand_track(log, len(lengths), HandTrackerConfig(predict_hidden_hands=True))[10:20] - full[10:20]).max() < 1e-6
-    assert np.abs(smooth_hand_track(log, len(lengths), cfg)[10:20] - hands[10:20]).max() < 1e-6  # off by default
+    assert np.abs(smooth_hand_track(log, len(lengths), cfg)[10:20] - full[10:20]).max() < 1e-6
+    off = HandTrackerConfig(predict_hidden_hands=False)
+    assert np.abs(smooth_hand_track(log, len(lengths), off)[10:20] - hands[10:20]).max() < 1e-6
 
 
 def test_an_arm_that_shortens_gradually_or_keeps_its_pixels_is_not_extended():
@@ -349,6 +349,9 @@ def test_an_arm_that_shortens_gradually_or_keeps_its_pixels_is_not_extended():
     assert np.abs(extend_hidden_hands(hands, roots, area, cfg) - hands).max() < 1e-9
     # a sudden drop without losing pixels (the path moved to another piece of skin): not a hidden hand
     hands, roots, area = _arm_track([30.0] * 10 + [12.0] * 10, [300] * 20)
+    assert np.abs(extend_hidden_hands(hands, roots, area, cfg) - hands).max() < 1e-9
+    # a short-lived long blob (merged with other skin for 3 frames) that splits again: longer than the clip's usual arm
+    hands, roots, area = _arm_track([12.0] * 10 + [30.0] * 3 + [12.0] * 10, [200] * 10 + [320] * 3 + [200] * 10)
     assert np.abs(extend_hidden_hands(hands, roots, area, cfg) - hands).max() < 1e-9
 
 

@@ -134,11 +134,12 @@ class HandTrackerConfig:
     motion_radii: float = 1.5  # a hypothesis' motion: share of recently changed pixels within this many hand half-widths ...
     motion_min_share: float = 0.15  # ... compared (when the most moving one reaches this share) ...
     motion_cost: float = 3.0  # ... at this cost per frame for no motion relative to the most moving hypothesis of the frame
-    predict_hidden_hands: bool = False  # joint path: predict hands hidden beyond the arm's end (extend_hidden_hands; off: it helps some clips and costs 8 points on held-out ones)
+    predict_hidden_hands: bool = True  # joint path: predict hands hidden beyond the arm's end (extend_hidden_hands)
     hidden_drop_frac: float = 0.35  # an arm that shortens by this fraction of its length ...
     hidden_drop_px: float = 6.0  # ... and at least this much ...
     hidden_drop_frames: int = 3  # ... against its longest over this many frames ...
-    hidden_area_frac: float = 0.15  # ... while its blob loses this fraction of its area has its hand hidden beyond its end (extend_hidden_hands)
+    hidden_area_frac: float = 0.15  # ... while its blob loses this fraction of its area has its hand hidden beyond its end ...
+    hidden_length_quantile: float = 0.5  # ... unless the earlier length exceeds this quantile of the path's arm lengths (a merge, not an arm)
     smooth_fill_frames: int = 10  # gaps of the joint path up to this long are interpolated (a hand hidden behind what it holds)
     coast_log_full_frame: bool = True  # while coasting, the joint path gets the hypotheses of the whole frame (a fast hand leaves the tracking region)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
@@ -922,11 +923,16 @@ def extend_hidden_hands(hands: np.ndarray, roots: np.ndarray, areas: np.ndarray,
     the area below ``(1 - hidden_area_frac)`` of that frame's, the hand is taken on the visible arm's axis at that earlier length, for as
     long as the arm stays that short.  The same runs backwards in time (a
     hand hidden at the start of the clip, or until it reappears); where both
-    passes predict a frame, at the mean of their lengths.  Returns a copy.
+    passes predict a frame, at the mean of their lengths.  The earlier
+    length may not exceed the ``hidden_length_quantile`` of the path's arm
+    lengths (the clip's usual arm): a blob that merged with other skin and
+    then split again also shortens and shrinks suddenly.  Returns a copy.
     """
     n = len(hands)
     length = np.where(np.isfinite(roots[:, 0]), np.linalg.norm(hands - roots, axis=1), np.nan)
     sums, counts = np.zeros(n), np.zeros(n)
+    finite = length[np.isfinite(length)]
+    usual = float(np.quantile(finite, cfg.hidden_length_quantile)) if len(finite) else 0.0  # the clip's usual arm length
     for order in (range(n), range(n - 1, -1, -1)):
         ref = math.nan
         history: list[tuple[float, float]] = []  # (length, area) of the arm's recent frames with its hand in view
@@ -943,7 +949,7 @@ def extend_hidden_hands(hands: np.ndarray, roots: np.ndarray, areas: np.ndarray,
             if recent:
                 top, top_area = max(recent)
                 if length[t] < (1.0 - cfg.hidden_drop_frac) * top and top - length[t] >= cfg.hidden_drop_px \
-                        and areas[t] < (1.0 - cfg.hidden_area_frac) * top_area:
+                        and areas[t] < (1.0 - cfg.hidden_area_frac) * top_area and top <= usual:
                     ref = top
                     sums[t] += ref
                     counts[t] += 1
