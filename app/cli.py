@@ -22,11 +22,11 @@ class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
 
 
-def _load_labeled(data: Path, annotations: Path, scenario: str, include: Optional[list[str]] = None):
+def _load_labeled(data: Path, annotations: Path, scenario: str, workdir: Path, include: Optional[list[str]] = None):
+    """Labeled packages of one scenario; zipped ones are extracted under ``workdir``."""
     import fnmatch
 
     samples = []
-    workdir = Path(tempfile.mkdtemp(prefix="actrec-train-"))
     for p in find_packages(data):
         pkg = open_package(p, workdir)
         if pkg.scenario != scenario or (include and not any(fnmatch.fnmatch(pkg.id, pat) for pat in include)):
@@ -60,11 +60,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from core.recognizer import recognizer_class
 
     cls = recognizer_class(args.scenario)
-    samples = _load_labeled(Path(args.data), Path(args.annotations), args.scenario, args.include)
-    try:
-        model = cls.fit(samples, camera=args.camera)
-    except ValueError as e:
-        raise CliError(str(e)) from None
+    with tempfile.TemporaryDirectory(prefix="actrec-train-") as workdir:
+        samples = _load_labeled(Path(args.data), Path(args.annotations), args.scenario, Path(workdir), args.include)
+        try:
+            model = cls.fit(samples, camera=args.camera)
+        except ValueError as e:
+            raise CliError(str(e)) from None
     model.save(args.out)
     print(f"trained {args.scenario} model on {len(samples)} sequences -> {args.out}")
     return 0
@@ -93,7 +94,11 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     params = _parse_params(args.param)
     paths = [q for p in args.packages for q in find_packages(p)]
-    workdir = Path(tempfile.mkdtemp(prefix="actrec-rec-"))
+    with tempfile.TemporaryDirectory(prefix="actrec-rec-") as workdir:
+        return _recognize_paths(model, params, paths, Path(workdir), args)
+
+
+def _recognize_paths(model, params: dict, paths: list[Path], workdir: Path, args: argparse.Namespace) -> int:
     jobs: list[tuple] = []
     for p in paths:
         pkg = open_package(p, workdir)

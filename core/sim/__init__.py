@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 
-def dataset_or_simulate(scenario: str, data: Optional[Path], seed: int, small: bool) -> tuple[Path, bool]:
-    """``data`` if given, else a fresh no-video dataset simulated into a temp dir; returns (dir, simulated)."""
+@contextlib.contextmanager
+def dataset_or_simulate(scenario: str, data: Optional[Path], seed: int, small: bool) -> Iterator[tuple[Path, bool]]:
+    """``data`` if given, else a fresh no-video dataset simulated into a temp dir that is removed on exit;
+    yields (dir, simulated)."""
     if data is not None:
-        return Path(data), False
+        yield Path(data), False
+        return
     if scenario == "tabletop":
         from .tabletop import simulate_dataset
     else:
         from .workcell import simulate_dataset
-    out = Path(tempfile.mkdtemp(prefix=f"actrec-{scenario}-"))
-    simulate_dataset(out, seed=seed, video=False, small=small)
-    return out, True
+    with tempfile.TemporaryDirectory(prefix=f"actrec-{scenario}-") as tmp:
+        simulate_dataset(Path(tmp), seed=seed, video=False, small=small)
+        yield Path(tmp), True

@@ -65,10 +65,13 @@ def _symbols(result: Result) -> list[str]:
 
 def run_experiment(out_dir: Path, seed: int = 1, data: Optional[Path] = None, quick: bool = False) -> dict[str, Any]:
     """Simulate (or read) the dataset, train, recognise, score and write docs/results/tabletop.md."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.time()
-    data, _ = dataset_or_simulate("tabletop", data, seed, quick)
+    with dataset_or_simulate("tabletop", data, seed, quick) as (data_dir, _simulated):
+        return _run_experiment(Path(out_dir), seed, data_dir, quick, t_start)
+
+
+def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: float) -> dict[str, Any]:
+    out_dir.mkdir(parents=True, exist_ok=True)
     man = _load_manifest(data)
     entries = man["sequences"]
     packages = {e["id"]: load_package(data / e["id"], check_videos=False) for e in entries}

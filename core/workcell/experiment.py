@@ -151,11 +151,14 @@ def _fmt(v: Optional[float], nd: int = 1) -> str:
 
 def run_experiment(out_dir: Path, seed: int = 1, data: Optional[Path] = None, quick: bool = False) -> dict:
     """Reproduce Hahn et al. Table 1 / Fig. 4 on simulated data; writes ``out_dir/workcell.md`` and ``workcell_fig4.png``."""
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
-    data, simulated = dataset_or_simulate("workcell", data, seed, quick)
+    with dataset_or_simulate("workcell", data, seed, quick) as (data_dir, simulated):
+        return _run_experiment(Path(out_dir), seed, data_dir, quick, simulated, t_start)
+
+
+def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, simulated: bool, t_start: float) -> dict:
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    out_dir.mkdir(parents=True, exist_ok=True)
     data_note = f"simulated here: `simulate_dataset(seed={seed}, video=False, small={quick})`" if simulated else f"`{data}`"
     train, test, manifest = _load_split(data)
     model = WorkcellRecognizer.fit(train, seed=seed)
