@@ -10,7 +10,7 @@
    Beside it the baseline of MJPG decoding the same frames (what reading the
    video costs) and the bare full-frame skin mask (lookup table + morphology
    + connected components).  Target: >= 1,000 frames/s.
-2. SIFT object recognition per frame (for reference; no target).
+2. Object recognition per full-search frame: generic templates (reference) and the view templates the pipeline uses (no target).
 3. 3D limb pose fitting (core.vision.limb3d), both hypotheses, three
    640x480 views per frame, frames in memory; beside it the decoding of the
    three views.  Target: >= 14 frames/s.
@@ -42,9 +42,9 @@ def bench_hand(frames_n: int) -> None:
     from core.sim import tabletop as tt
     from core.sim.tabletop_render import VIDEO_QUALITY, render_frames
     from core.vision.hand_tracker import HandTracker, scene_sample_frames
-    from core.vision.objects import SiftObjectRecognizer
+    from core.vision.objects import SiftObjectRecognizer, camera_recognizer
     from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs, median_scene
-    from core.sim.tabletop_render import template_image
+    from core.sim.tabletop_render import template_image, view_templates
 
     sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=True)
     encoded, frames = [], []
@@ -81,12 +81,20 @@ def bench_hand(frames_n: int) -> None:
         dt = time.perf_counter() - t0
         best = dt if best is None else min(best, dt)
 
-    rec = SiftObjectRecognizer({t: template_image(t, sim.texture_seed) for t in sim.object_types})
-    k = min(n, 30)
+    generic = {t: template_image(t, sim.texture_seed) for t in sim.object_types}
+    rec = SiftObjectRecognizer(generic)
+    k = min(n, 10)
     t0 = time.perf_counter()
     for fr in frames[:k]:
         rec.detect(fr)
     t_sift = time.perf_counter() - t0
+    # what the pipeline runs on a full-search frame: the camera's view templates (SIFT 3x + NCC), generic ones as fallback
+    views = view_templates(sim.texture_seed, sim.cameras, sim.person)["cam2"]
+    view_rec = camera_recognizer({**generic, **views}, views.keys(), generic)
+    t0 = time.perf_counter()
+    for fr in frames[:k]:
+        view_rec.detect(fr)
+    t_view = time.perf_counter() - t0
 
     print(f"hand tracking, 320x240, {n} frames, 1 thread:")
     print(f"  baseline  MJPG-quality JPEG decode      {_rate(n, t_decode):8.0f} frames/s")
@@ -94,7 +102,9 @@ def bench_hand(frames_n: int) -> None:
     print(f"  once      static scene (median of {len(scene_sample_frames(n))} frames) {1000 * t_scene:8.1f} ms per video")
     print(f"  measured  step + backward pass + joint path (best of 3) {_rate(n, best):8.0f} frames/s   target >= 1000")
     print(f"  measured  the same with the scene learning of this video {_rate(n, best + t_scene):8.0f} frames/s")
-    print(f"  reference SIFT objects (5 templates)    {_rate(k, t_sift):8.1f} frames/s")
+    print(f"  reference SIFT objects, generic templates (2x)      {_rate(k, t_sift):8.1f} frames/s")
+    print(f"  measured  objects full search, view templates (SIFT 3x + NCC) {_rate(k, t_view):8.2f} frames/s "
+          f"(the pipeline runs it every 15th frame; presence checks between cost ~1 ms)")
 
 
 def bench_limb(frames_n: int) -> None:
