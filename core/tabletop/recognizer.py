@@ -675,19 +675,19 @@ class TabletopRecognizer(Recognizer):
           (without one, all stay possible).
         """
         names = self.tables(obj_type).names
+        is_bg = np.array(names) == BACKGROUND
         counts = self.start_prior_.get(obj_type, {}).get(kind)
         if counts:
             raw = np.array([counts.get(n, 0) for n in names], dtype=float)
             # a primitive whose training segments rarely started this way (a stray match) is not possible here
             kinds = self.start_prior_.get(obj_type, {})
             own_total = np.array([sum(c.get(n, 0) for c in kinds.values()) for n in names], dtype=float)
-            rare = (raw < self.train_params_.start_prior_min_share * own_total) & (np.array(names) != BACKGROUND)
+            rare = (raw < self.train_params_.start_prior_min_share * own_total) & ~is_bg
             raw[rare] = 0.0
             prior = raw + self.train_params_.start_prior_pseudocount
             if prior.sum() <= 0:
                 prior = np.ones(len(names))
             share = self.train_params_.background_share
-            is_bg = np.array(names) == BACKGROUND
             if share <= 0 and is_bg.any() and self.train_params_.background_pool > 0:
                 share = self._pooled_background_share(obj_type, kind, float(prior[~is_bg].sum()))
             if share > 0 and is_bg.any() and prior[~is_bg].sum() > 0:
@@ -701,7 +701,6 @@ class TabletopRecognizer(Recognizer):
                 # the last detection may have come too early (an approach that left and re-entered the
                 # vicinity): it stays possible once more, as skip tolerates a missed one
                 predicted = predicted | {detected[-1]}
-            is_bg = np.array([n == BACKGROUND for n in names])
             if predicted and (is_bg.any() or any(reported_symbol(n) in predicted for n in names if n != BACKGROUND)):
                 # nothing of this object predicted: with a filler model only the filler may start (a pass-by)
                 mask = np.array([n == BACKGROUND or reported_symbol(n) in predicted for n in names], dtype=float)
@@ -758,14 +757,14 @@ class TabletopRecognizer(Recognizer):
             last_in = np.full(T, -1, dtype=np.int64)
             segs = segment_thread(th, self.train_params_.exit_frames)
             for k, (s, e) in enumerate(segs):
-                last_in[s : e + 1] = e
+                last = e  # the hand's last frame inside, before the unconfirmed exit is added
                 if follow_exit:
                     # until the hand has been outside for exit_frames frames the segment is not known to have ended
                     nxt = segs[k + 1][0] if k + 1 < len(segs) else T
                     e = min(e + self.train_params_.exit_frames - 1, nxt - 1, T - 1)
                 lab[s : e + 1] = k
                 first[s : e + 1] = s
-                last_in[s : e + 1] = last_in[s]
+                last_in[s : e + 1] = last
             seg_of.append(lab)
             seg_start.append(first)
             seg_last_inside.append(last_in)

@@ -196,7 +196,7 @@ class ParticleFilter:
         self.term[:] = True
         self.weight[:] = 1.0 / self.params.n_particles
         self.prior_cum = self._cum(prior)
-        self.restart_cum = self.prior_cum if restart_prior is None else self._cum(restart_prior)
+        self.set_restart_prior(restart_prior)
 
     def set_restart_prior(self, restart_prior: Optional[np.ndarray]) -> None:
         """Change which primitives later restarts draw, inside a running segment (the top-down

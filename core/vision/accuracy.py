@@ -272,24 +272,24 @@ def _parse_spec(ap: argparse.ArgumentParser, command: str, spec: str) -> tuple[s
         raise  # ap.error exits; this keeps the type checker content
 
 
+def _add_sequence_args(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """PERSON TASK REPETITION [--seed] [--frames] of the single-sequence commands."""
+    p.add_argument("person")
+    p.add_argument("task")
+    p.add_argument("repetition", type=int)
+    p.add_argument("--seed", type=int, default=4)
+    p.add_argument("--frames", type=int, default=10**9)
+    return p
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="vision accuracy against simulator truth")
     sub = ap.add_subparsers(dest="what", required=True)
-    h = sub.add_parser("hand")
-    h.add_argument("person")
-    h.add_argument("task")
-    h.add_argument("repetition", type=int)
-    h.add_argument("--seed", type=int, default=4)
-    h.add_argument("--frames", type=int, default=10**9)
+    h = _add_sequence_args(sub.add_parser("hand"))
     hp = sub.add_parser("hand-pool", help="hand figures pooled over several sequences, given as PERSON:TASK:REPETITION")
     hp.add_argument("specs", nargs="+")
     hp.add_argument("--seed", type=int, default=4)
-    o = sub.add_parser("objects")
-    o.add_argument("person")
-    o.add_argument("task")
-    o.add_argument("repetition", type=int)
-    o.add_argument("--seed", type=int, default=4)
-    o.add_argument("--frames", type=int, default=10**9)
+    o = _add_sequence_args(sub.add_parser("objects"))
     o.add_argument("--sift-every", type=int, default=15)
     o.add_argument("--generic", action="store_true", help="the generic frontal templates instead of the view templates")
     o.add_argument("--no-fuse", action="store_true", help="each camera on its own (no correction across the calibrated views)")
