@@ -750,6 +750,7 @@ class TabletopRecognizer(Recognizer):
                 th.inside = th.valid & (th.d <= 1.0)
         T = package.meta.frame_count
         symbols = [observation_symbols(th, self.train_params_.presence_symbol, self.train_params_.carry_symbol) for th in threads]
+        continuous = [th.continuous for th in threads]  # (T, 2) once: the property stacks d and v anew on every access
         seg_of, seg_start, seg_last_inside = [], [], []
         for th in threads:
             lab = np.full(T, -1, dtype=np.int64)
@@ -808,7 +809,7 @@ class TabletopRecognizer(Recognizer):
                 ok = th.valid[sl]
                 if not ok.any():
                     continue
-                x, y = th.continuous[sl][ok], symbols[i][sl][ok]
+                x, y = continuous[i][sl][ok], symbols[i][sl][ok]
                 ll = self.hmms_.window_log_likelihood(n, x, y)
                 ref = self.hmms_.window_log_likelihood(BACKGROUND, x, y) if check == "background" else self.fit_floor_[n] * int(ok.sum())
                 if ll >= ref:
@@ -848,7 +849,7 @@ class TabletopRecognizer(Recognizer):
                     prior_seen[i] = len(detected)
                 segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
                 if th.valid[t]:
-                    pend = pf.step(th.continuous[t], int(symbols[i][t]))
+                    pend = pf.step(continuous[i][t], int(symbols[i][t]))
                     trace.particles[obj] = pf.snapshot()
                     names = pf.tables.names
                     best_k, best_v = -1, fp.threshold
