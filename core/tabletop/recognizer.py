@@ -98,6 +98,7 @@ class TrainParams:
     min_background_frames: int = 3
     exit_frames: int = 3
     calibrate_detection: bool = True
+    calibration: str = "held_out"  # "held_out": each training sequence replayed by models trained on the others; "self": by the final models
     fit_floor_quantile: float = 0.05  # a detection's window must fit its model at least as well (per frame) as this quantile of its training segments
     task_smoothing: float = 0.05
     task_threshold_fraction: float = 0.0  # Th_i = 0: a task must explain the sequence better than the random model (0.5 rejected 6 of 108 clean sequences)
@@ -544,9 +545,10 @@ class TabletopRecognizer(Recognizer):
 
         cost: dict[str, dict[str, int]] = {r: {} for r in DETECTION_RULES}
         offsets: dict[str, dict[str, list[int]]] = {r: {} for r in DETECTION_RULES}
+        replays = self._calibration_replays(samples, camera)
         for rule, stretch in itertools.product(DETECTION_RULES, CALIBRATION_STRETCH):
-            for pkg, ann in samples:
-                res = self.recognize(pkg, camera, detection=rule, seed=self.train_params_.seed, view_stretch=stretch)
+            for model, (pkg, ann) in replays:
+                res = model.recognize(pkg, camera, detection=rule, seed=self.train_params_.seed, view_stretch=stretch)
                 m = match_primitives(ann.layer("primitive"), res.layer("primitive"))
                 for lab, ev in m.correct:
                     offsets[rule].setdefault(primitive_name(lab.label, lab.object), []).append(abs(int(ev.frame) - lab.end_frame))
@@ -564,6 +566,38 @@ class TabletopRecognizer(Recognizer):
                     return cost[r].get(key, 0), float(np.mean(off)) if off else math.inf
 
                 out[name] = min(DETECTION_RULES, key=rank)  # full ties: the paper's first crossing
+        return out
+
+    def _calibration_replays(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> list[tuple["TabletopRecognizer", tuple[SequencePackage, Annotations]]]:
+        """Which model replays which training sequence for the rule calibration.
+
+        ``calibration="held_out"`` (default): each sequence is replayed by
+        models trained on all the others (leave one out), so the rule is
+        chosen on sequences its models have not seen, as the test sequences
+        will be; the final models reproduce their own training sequences
+        far better than any other layout or view.  A sequence whose removal
+        leaves none of its primitives' examples is replayed by the final
+        models.  ``"self"``: every sequence by the final models.
+        """
+        mode = self.train_params_.calibration
+        if mode not in ("held_out", "self"):
+            raise ValueError(f"calibration must be 'held_out' or 'self', got {mode!r}")
+        if mode == "self" or len(samples) < 2:
+            return [(self, s) for s in samples]
+        params = {f.name: getattr(self.train_params_, f.name) for f in fields(TrainParams)}
+        params["calibrate_detection"] = False
+        out = []
+        for k, sample in enumerate(samples):
+            own = {primitive_symbol(l.label, l.object) for l in sample[1].layer("primitive")}
+            rest = samples[:k] + samples[k + 1 :]
+            seen = {primitive_symbol(l.label, l.object) for _, a in rest for l in a.layer("primitive")}
+            model = self
+            if own <= seen:
+                try:
+                    model = TabletopRecognizer.fit(rest, camera=camera, **params)
+                except ValueError:
+                    model = self
+            out.append((model, sample))
         return out
 
     def fit_tasks(self, sequences: Mapping[str, list[list[str]]]) -> None:
