@@ -155,3 +155,23 @@ def test_restart_spread_lets_later_restarts_start_mid_primitive(hmms):
     assert later_states[1.0] > later_states[0.0] + params.n_fresh // 4
     with pytest.raises(ValueError, match="restart_spread"):
         ParticleFilter(tables, FilterParams(restart_spread=1.5), np.random.default_rng(0))
+
+
+def test_mixture_emission_is_the_scaled_semi_continuous_density(hmms):
+    """Li et al. Eq. 7 with the semi-continuous state density: sum_k c_sk N(o; theta * mu_k, var_k), per particle."""
+    names = ["approach", "leave"]
+    tables = SpotterTables.build(hmms, names)
+    pf = ParticleFilter(tables, FilterParams(n_particles=64, n_fresh=4), np.random.default_rng(1))
+    pf.reset()
+    pf.select()
+    pf.predict()
+    x, y = np.array([0.6, -0.05]), 2
+    got = pf.log_likelihood(x, y)
+    mu, var = hmms.codebook_means_, hmms.codebook_vars_
+    for n in range(len(got)):
+        m = hmms.models_[names[pf.prim[n]]]
+        comp = np.log(m.mixweights_[pf.state[n]]) - 0.5 * np.sum((x - mu * pf.theta[n]) ** 2 / var + np.log(var), axis=1)
+        want = np.logaddexp.reduce(comp) + np.log(m.discrete_[pf.state[n], y])
+        assert got[n] == pytest.approx(want, abs=1e-9)
+    with pytest.raises(ValueError, match="emission"):
+        ParticleFilter(tables, FilterParams(emission="codebook"), np.random.default_rng(0))

@@ -148,6 +148,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "restart_spread": 0.25,  # > 0: restarts later in a segment may also start in the first share of a model's states
     "follow_exit": True,  # the filter also sees the frames while the segment's end is not yet confirmed (hand outside < exit_frames)
     "view_stretch": 1.0,  # calibration only: d and v multiplied as by another view (1: as observed)
+    "emission": "mixture",  # the particles' observation model: Eq. 7's per-state Gaussian or the semi-continuous "mixture"
     "fit_check": "background",  # "background": a primitive is reported only if its HMM explains the frames before it at least as well as the filler; "floor": as well as its learned floor; "off"
 }
 
@@ -683,7 +684,7 @@ class TabletopRecognizer(Recognizer):
                 p[k] = p[k].lower() in ("1", "true", "yes")
         fp = FilterParams(n_particles=int(p["N"]), n_fresh=int(p["M"]), threshold=float(p["threshold"]), theta_low=float(p["theta_low"]),
                           theta_high=float(p["theta_high"]), sigma_theta=float(p["sigma_theta"]), scaling=bool(p["scaling"]),
-                          start_spread=float(p["start_spread"]), restart_spread=float(p["restart_spread"]))
+                          start_spread=float(p["start_spread"]), restart_spread=float(p["restart_spread"]), emission=str(p["emission"]))
         fp.validate()
         return fp, p
 

@@ -58,6 +58,9 @@ class SpotterTables:
     var: np.ndarray
     log_sym: np.ndarray
     reports: np.ndarray
+    log_mix: Optional[np.ndarray] = None  # (P, S, K) log mixture weights over the tied codebook (the semi-continuous emission)
+    codebook_means: Optional[np.ndarray] = None  # (K, D)
+    codebook_vars: Optional[np.ndarray] = None  # (K, D)
 
     @property
     def n_models(self) -> int:
@@ -68,6 +71,7 @@ class SpotterTables:
         P, S, D = self.mean.shape
         self.n_pad = S
         self.flat_cum_trans = self.cum_trans.reshape(P * S, S)
+        self.flat_cum_trans_t = np.ascontiguousarray(self.flat_cum_trans.T)  # (S, P*S): draws reduce over the short leading axis
         self.flat_cum_start = self.cum_start
         self.flat_endprob = self.endprob.reshape(P * S)
         self.flat_finalprob = self.finalprob.reshape(P * S)
@@ -75,6 +79,12 @@ class SpotterTables:
         self.flat_inv_var = 1.0 / self.var.reshape(P * S, D)
         self.flat_log_norm = -0.5 * np.log(self.var.reshape(P * S, D)).sum(axis=1)
         self.flat_log_sym_t = np.ascontiguousarray(self.log_sym.reshape(P * S, -1).T)  # (V, P*S)
+        if self.log_mix is not None:
+            self.flat_mix_t = np.ascontiguousarray(np.exp(self.log_mix.reshape(P * S, -1)).T)  # (K, P*S)
+            self.cb_inv_var = 1.0 / self.codebook_vars
+            self.cb_mean_inv_var = self.codebook_means * self.cb_inv_var
+            self.cb_mean2_inv_var = self.codebook_means**2 * self.cb_inv_var
+            self.cb_log_norm = -0.5 * np.log(self.codebook_vars).sum(axis=1)
 
     @classmethod
     def build(cls, hmms: TiedMixtureHMMSet, names: Sequence[str], reports: Optional[Sequence[bool]] = None) -> "SpotterTables":
@@ -91,6 +101,8 @@ class SpotterTables:
         mean = np.zeros((P, S, D))
         var = np.ones((P, S, D))
         log_sym = np.zeros((P, S, V))
+        K = hmms.n_codebook
+        log_mix = np.full((P, S, K), -np.log(K))
         n_states = np.zeros(P, dtype=np.int64)
         for p, name in enumerate(names):
             m = hmms.models_[name]
@@ -106,13 +118,15 @@ class SpotterTables:
             finalprob[p, :s] = m.finalprob_
             mu, v = hmms.effective_gaussians(name)
             mean[p, :s], var[p, :s] = mu, v
+            log_mix[p, :s] = safe_log(np.maximum(m.mixweights_, 1e-300))
             if hmms.n_symbols:
                 log_sym[p, :s] = safe_log(np.maximum(m.discrete_, 1e-300))
         # guard the cumulative sums against rounding: the last entry must be exactly 1
         cum_start[:, -1] = 1.0
         cum_trans[:, :, -1] = 1.0
         rep = np.ones(P, dtype=bool) if reports is None else np.asarray(reports, dtype=bool)
-        return cls(list(names), n_states, cum_start, cum_trans, endprob, finalprob, mean, var, log_sym, rep)
+        return cls(list(names), n_states, cum_start, cum_trans, endprob, finalprob, mean, var, log_sym, rep,
+                   log_mix, np.asarray(hmms.codebook_means_, float), np.asarray(hmms.codebook_vars_, float))
 
 
 @dataclass
@@ -131,6 +145,7 @@ class FilterParams:
     scaling: bool = True
     start_spread: float = 0.0  # > 0: on a segment's first frame a particle may start in the first ceil(spread * S) states (0: Pi only, the paper)
     restart_spread: float = 0.0  # the same for the restarts later in a segment (the M fresh particles, ended primitives)
+    emission: str = "mixture"  # "mixture": the state's semi-continuous density (tied codebook, every mean scaled by theta); "gaussian": one moment-matched Gaussian per state (Eq. 7 read literally)
 
     def validate(self) -> None:
         if self.n_particles < 1:
@@ -143,6 +158,8 @@ class FilterParams:
             raise ValueError(f"theta range must contain 1 and be positive, got [{self.theta_low}, {self.theta_high}]")
         if self.sigma_theta < 0:
             raise ValueError(f"sigma_theta must be >= 0, got {self.sigma_theta}")
+        if self.emission not in ("mixture", "gaussian"):
+            raise ValueError(f"emission must be 'mixture' or 'gaussian', got {self.emission!r}")
         if not (0 <= self.start_spread <= 1 and 0 <= self.restart_spread <= 1):
             raise ValueError(f"start_spread and restart_spread must be in [0, 1], got {self.start_spread}, {self.restart_spread}")
 
@@ -247,7 +264,8 @@ class ParticleFilter:
         S = t.n_pad
         # continuing: q_t ~ A[q_{t-1}] given the primitive goes on
         j = self.prim * S + self.state
-        q_cont = _categorical(t.flat_cum_trans[j], rng.random(N))
+        u = rng.random(2 * N)  # one draw for the transitions and the terminal flags
+        q_cont = np.minimum((u[None, :N] >= np.take(t.flat_cum_trans_t, j, axis=1)).sum(axis=0), S - 1)
         # restarting (terminated or fresh, usually a small subset): a new primitive from the prior, q from its Pi
         idx = np.flatnonzero(restart)
         n_new = len(idx)
@@ -269,14 +287,33 @@ class ParticleFilter:
                 self.theta = _reflect(self.theta + rng.normal(0.0, self.params.sigma_theta, size=(N, D)), self.params.theta_low, self.params.theta_high)
             self.theta[idx] = rng.uniform(self.params.theta_low, self.params.theta_high, size=(n_new, D))
         # the terminal flag of the new state
-        self.term = rng.random(N) < t.flat_endprob[self.prim * S + self.state]
+        self.term = u[N:] < t.flat_endprob[self.prim * S + self.state]
 
     def log_likelihood(self, x: np.ndarray, y: int) -> np.ndarray:
         """log p(o_t | s_t) per particle: Li et al. Eq. 7 over the continuous dimensions
         (mean scaled by theta, variance unchanged) times the discrete gamma probability
-        (constant terms dropped: they cancel in Eq. 6)."""
+        (constant terms dropped: they cancel in Eq. 6).
+
+        ``emission="mixture"`` (default): the state's density is its semi-continuous
+        mixture ``sum_k c_sk N(o; theta * mu_k, var_k)`` over the tied codebook, the
+        density Baum-Welch trained, with Eq. 7's scaling applied to every codebook mean;
+        ``"gaussian"``: Eq. 7 with the mixture's moment-matched per-state mean and variance
+        (broader than the mixture: a state then barely penalises what another state emits).
+        """
         t = self.tables
         j = self.prim * t.n_pad + self.state
+        if self.params.emission == "mixture" and t.log_mix is not None:
+            # sum_d (x_d - theta_d mu_kd)^2 / var_kd expanded into two (K, D) x (D, N) products; (K, N) layout
+            # because numpy reduces over a short leading axis much faster than over a short trailing one
+            theta_t = self.theta.T
+            w = np.hstack([x[None, :] * t.cb_mean_inv_var, -0.5 * t.cb_mean2_inv_var, (t.cb_log_norm - 0.5 * (t.cb_inv_var @ (x * x)))[:, None]])
+            lp = w @ np.vstack([theta_t, theta_t * theta_t, np.ones((1, theta_t.shape[1]))])  # log N(x; theta * mu_k, var_k), (K, N)
+            mx = lp.max(axis=0)
+            lp -= mx
+            ll = mx + np.log(np.einsum("kn,kn->n", np.take(t.flat_mix_t, j, axis=1), np.exp(lp, out=lp)) + 1e-300)
+            if y >= 0:
+                ll = ll + t.flat_log_sym_t[y, j]
+            return ll
         diff = x[None, :] - t.flat_mean[j] * self.theta
         ll = t.flat_log_norm[j] - 0.5 * np.einsum("nd,nd->n", diff * diff, t.flat_inv_var[j])
         if y >= 0:
@@ -322,9 +359,9 @@ def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     steps larger than the range are clipped after one reflection."""
     if hi <= lo:
         return np.full_like(x, lo)
-    y = np.where(x < lo, 2 * lo - x, x)
-    y = np.where(y > hi, 2 * hi - y, y)
-    return np.clip(y, lo, hi)
+    y = lo + np.abs(x - lo)  # reflected at lo
+    y = hi - np.abs(hi - y)  # reflected at hi
+    return np.clip(y, lo, hi, out=y)
 
 
 class LoopParticleFilter:
@@ -384,11 +421,23 @@ class LoopParticleFilter:
                 if p.scaling:
                     s[3] = [min(max(v + r.gauss(0.0, p.sigma_theta), p.theta_low), p.theta_high) for v in s[3]]
             s[2] = r.random() < t.endprob[s[0], s[1]]
-            ll = 0.0
-            for m in range(len(x)):
-                mu = t.mean[s[0], s[1], m] * s[3][m]
-                var = t.var[s[0], s[1], m]
-                ll += -0.5 * ((x[m] - mu) ** 2 / var + math.log(var))
+            if p.emission == "mixture" and t.log_mix is not None:
+                terms = []
+                for k in range(t.codebook_means.shape[0]):
+                    lk = float(t.log_mix[s[0], s[1], k])
+                    for m in range(len(x)):
+                        mu = t.codebook_means[k, m] * s[3][m]
+                        var = t.codebook_vars[k, m]
+                        lk += -0.5 * ((x[m] - mu) ** 2 / var + math.log(var))
+                    terms.append(lk)
+                top = max(terms)
+                ll = top + math.log(sum(math.exp(v - top) for v in terms))
+            else:
+                ll = 0.0
+                for m in range(len(x)):
+                    mu = t.mean[s[0], s[1], m] * s[3][m]
+                    var = t.var[s[0], s[1], m]
+                    ll += -0.5 * ((x[m] - mu) ** 2 / var + math.log(var))
             if y >= 0:
                 ll += t.log_sym[s[0], s[1], y]
             lls.append(ll)
