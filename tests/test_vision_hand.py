@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, extend_hidden_hands, joined_hands,
-                                     locate_hand, scene_sample_frames, smooth_hand_track, track_hand)
+from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, extend_hidden_hands,
+                                     hidden_hand_hypotheses, joined_hands, locate_hand, scene_sample_frames, smooth_hand_track,
+                                     track_hand)
 from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
 W, H = 320, 240
@@ -333,12 +334,58 @@ def test_a_hand_hidden_behind_what_it_holds_is_predicted_along_the_visible_arm()
     hands, roots, area = _arm_track([12.0] * 6 + [28.0] * 10, [200] * 6 + [320] * 10)
     out = extend_hidden_hands(hands, roots, area, cfg)
     assert np.abs(out[:6] - (roots[:6] + 28.0 * np.array([0.6, 0.8]))).max() < 1e-6
-    # through the joint path too: a single arm hypothesis per frame
+    # through the joint path too (round 2's rule after the path): a single arm hypothesis per frame
     hands, roots, area = _arm_track(lengths, areas)
     log = {t: [(hands[t], roots[t], int(area[t]))] for t in range(len(lengths))}
-    assert np.abs(smooth_hand_track(log, len(lengths), cfg)[10:20] - full[10:20]).max() < 1e-6
-    off = HandTrackerConfig(predict_hidden_hands=False)
+    after_path = HandTrackerConfig(hidden_states=False, predict_hidden_hands=True)
+    assert np.abs(smooth_hand_track(log, len(lengths), after_path)[10:20] - full[10:20]).max() < 1e-6
+    off = HandTrackerConfig(hidden_states=False, predict_hidden_hands=False)
     assert np.abs(smooth_hand_track(log, len(lengths), off)[10:20] - hands[10:20]).max() < 1e-6
+
+
+def _arm_log(lengths, areas=None, width=8.0):
+    """One arm hypothesis per frame; by default the blob's area is that of an arm ``width`` px wide, w (L + w)."""
+    lengths = np.asarray(lengths, float)
+    hands, roots, area = _arm_track(lengths, width * (lengths + width) if areas is None else areas)
+    return hands, roots, {t: [(hands[t], roots[t], int(area[t]))] for t in range(len(lengths))}
+
+
+def test_the_joint_path_keeps_a_hidden_hand_at_the_length_its_arm_had():
+    """Hidden-hand hypotheses in the joint path (the default): the arm's end jumps 18 px back for 10 frames and
+    forward again -- the path keeps the hand at the earlier length, as staying on the visible end costs two jumps;
+    an arm that shortens and lengthens smoothly keeps its visible end; a blob merged for 3 frames is longer than
+    the clip's usual arm and predicts nothing, nor does a drop that loses fewer pixels than the missing piece of
+    arm holds, or a single short frame; a stretch longer than the memory carries the length on."""
+    cfg = HandTrackerConfig()
+    axis = np.array([0.6, 0.8])
+    hands, roots, log = _arm_log([30.0] * 10 + [12.0] * 10 + [30.0] * 10)
+    out = smooth_hand_track(log, 30, cfg)
+    assert np.abs(out[10:20] - (roots[10:20] + 30.0 * axis)).max() < 1e-6
+    assert np.abs(out[:10] - hands[:10]).max() < 1e-6 and np.abs(out[20:] - hands[20:]).max() < 1e-6
+    # turning towards the camera and back: 30 -> 12 -> 30 px in 2 px steps
+    smooth = list(np.linspace(30.0, 12.0, 10)) + [12.0] * 6 + list(np.linspace(12.0, 30.0, 10))
+    hands, roots, log = _arm_log(smooth)
+    assert np.abs(smooth_hand_track(log, len(smooth), cfg) - hands).max() < 1e-6
+    # a merge: 30 px for 3 frames among 12 px ones
+    merged = [12.0] * 10 + [30.0] * 3 + [12.0] * 10
+    hands, roots, log = _arm_log(merged)
+    assert np.abs(smooth_hand_track(log, len(merged), cfg) - hands).max() < 1e-6
+    # the end jumps back but the blob keeps nearly all its pixels (a thin piece of other skin split off)
+    hands, roots, log = _arm_log([30.0] * 10 + [12.0] * 10 + [30.0] * 10, [304] * 10 + [280] * 10 + [304] * 10)
+    assert np.abs(smooth_hand_track(log, 30, cfg) - hands).max() < 1e-6
+    # one short frame only
+    hands, roots, log = _arm_log([30.0] * 10 + [12.0] + [30.0] * 10)
+    assert np.abs(smooth_hand_track(log, 21, cfg) - hands).max() < 1e-6
+    # hidden for twice the memory: every frame of the stretch has the hypothesis at 30 px
+    n_hidden = 2 * cfg.hidden_state_memory
+    hands, roots, log = _arm_log([30.0] * 10 + [12.0] * n_hidden + [30.0] * 10)
+    extra = hidden_hand_hypotheses([log[t] for t in range(len(log))], cfg, usual_length=30.0)
+    for t in range(10, 10 + n_hidden):
+        assert any(np.allclose(h[0], roots[t] + 30.0 * axis) for h in extra[t])
+    assert not any(extra[t] for t in list(range(10)) + list(range(10 + n_hidden, len(log))))
+    off = HandTrackerConfig(hidden_states=False)
+    hands, roots, log = _arm_log([30.0] * 10 + [12.0] * 10 + [30.0] * 10)
+    assert np.abs(smooth_hand_track(log, 30, off) - hands).max() < 1e-6
 
 
 def test_an_arm_that_shortens_gradually_or_keeps_its_pixels_is_not_extended():

@@ -37,6 +37,11 @@ Per frame:
    beyond its end as the hand (:func:`joined_hands`), and a hypothesis
    that does not move while another one does pays for it (the operative
    hand moves; the elbow, a still piece of the arm, the resting arm do not).
+   A hand hidden behind what it holds or a standing object leaves the
+   forearm ending short of it: each frame also offers the hand beyond the
+   end of the path's arm at a length that arm had in the frames around
+   (:func:`hidden_hand_hypotheses`), which the path takes where the visible
+   end jumps back and forth around it.
 
 Track states (``TrackStatus``), explicit in every frame's output:
 
@@ -128,19 +133,31 @@ class HandTrackerConfig:
     smooth_top_cost: float = 1.0  # per frame in which the hand end is above the root end (the arm comes from the top)
     join_radii: float = 4.0  # a blob this many hand half-widths beyond an arm's end continues that arm (cut at the wrist) ...
     join_angle_deg: float = 50.0  # ... within this angle of the arm's axis
+    join_tip_along_arm: bool = True  # the joined piece's hand point: its tip along the arm's axis (else its own hand point)
     truncated_end_cost: float = 0.0  # joint path: per frame whose hand is an arm end with such a blob beyond it (0: skin clutter beyond a resting hand is common)
     motion_grey: int = 15  # change of a colour channel that counts as motion ...
     motion_frames: int = 4  # ... over this many frames
     motion_radii: float = 1.5  # a hypothesis' motion: share of recently changed pixels within this many hand half-widths ...
     motion_min_share: float = 0.15  # ... compared (when the most moving one reaches this share) ...
     motion_cost: float = 3.0  # ... at this cost per frame for no motion relative to the most moving hypothesis of the frame
-    predict_hidden_hands: bool = True  # joint path: predict hands hidden beyond the arm's end (extend_hidden_hands)
+    predict_hidden_hands: bool = False  # joint path: predict hands hidden beyond the arm's end after the path (extend_hidden_hands; round 2, replaced by hidden_states)
     hidden_drop_frac: float = 0.35  # an arm that shortens by this fraction of its length ...
     hidden_drop_px: float = 6.0  # ... and at least this much ...
     hidden_drop_frames: int = 3  # ... against its longest over this many frames ...
     hidden_area_frac: float = 0.15  # ... while its blob loses this fraction of its area has its hand hidden beyond its end ...
     hidden_length_quantile: float = 0.5  # ... unless the earlier length exceeds this quantile of the path's arm lengths (a merge, not an arm)
     smooth_fill_frames: int = 10  # gaps of the joint path up to this long are interpolated (a hand hidden behind what it holds)
+    hidden_states: bool = True  # joint path: hidden-hand hypotheses along each arm at a remembered length (hidden_hand_hypotheses) ...
+    hidden_state_cost: float = 0.1  # ... at this cost per frame ...
+    hidden_state_memory: int = 20  # ... the length remembered: the longest arm over this many frames ...
+    hidden_state_root_px: float = 8.0  # ... whose root lies this close ...
+    hidden_state_angle_deg: float = 30.0  # ... and whose axis is this close in direction ...
+    hidden_state_drop_frac: float = 0.2  # ... for an arm this much shorter (and by hidden_drop_px) ...
+    hidden_state_quantile: float = 0.75  # ... no longer than this quantile of the path's arm lengths (a merge, not an arm) ...
+    hidden_state_area_frac: float = 0.5  # ... whose blob had more pixels by this fraction of (its width x the missing length) ...
+    hidden_state_carry: int = 3  # ... a hidden hand carries its length on to arms at most this many frames away ...
+    hidden_state_min_run: int = 3  # ... in runs of at least this many frames ...
+    hidden_state_arm_cost_share: float = 0.25  # ... plus this share of the visible arm's own (motion) cost
     coast_log_full_frame: bool = True  # while coasting, the joint path gets the hypotheses of the whole frame (a fast hand leaves the tracking region)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
@@ -181,6 +198,7 @@ class ArmGeometry:
     half_width: float
     length: float
     end_radius: tuple[float, float] = (0.0, 0.0)  # largest inscribed radius near each end (the hand's half-width there)
+    pixels: Optional[np.ndarray] = None  # (N, 2) full-frame x, y of the blob's pixels
 
 
 def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
@@ -204,7 +222,7 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
     cov = d.T @ d / len(pts)
     vals, vecs = np.linalg.eigh(cov)
     if vals[1] <= cfg.elongation_min**2 * max(vals[0], 1e-9):
-        return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0, (r_max, r_max))
+        return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0, (r_max, r_max), pts)
     axis = vecs[:, 1]
     s = d @ axis
     # the hand's half-width at each end: the largest inscribed radius near that end (the forearm may be as wide)
@@ -219,7 +237,7 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
     if bx + ox <= 0 or by + oy <= 0 or bx + ox + w >= W or by + oy + h >= H:  # only then look at the pixels
         border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
         touches = (bool(np.count_nonzero(border & sel[0])), bool(np.count_nonzero(border & sel[1])))
-    return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()), (r_end[0], r_end[1]))
+    return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()), (r_end[0], r_end[1]), pts)
 
 
 def locate_hand(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
@@ -289,6 +307,11 @@ def joined_hands(g: ArmGeometry, i: int, geoms: list[ArmGeometry], own: int, cfg
             continue
         if float(np.linalg.norm(near_pt - end)) > cfg.join_radii * max(g.end_radius[i], r_h, 1.0):
             continue
+        if cfg.join_tip_along_arm and h.pixels is not None:
+            # the hand is the far end of the arm that continues through the cut, as for an uncut arm
+            # (arm_geometry): the piece's pixels within hand_length_radii of its tip along the arm's axis
+            s = (h.pixels - root) @ axis
+            p = h.pixels[s >= s.max() - cfg.hand_length_radii * max(g.end_radius[i], r_h, 1.0)].mean(axis=0)
         out.append((p.copy(), h.blob.area, float(r_h)))
     return out
 
@@ -863,43 +886,55 @@ class HandTracker:
 def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
     """Best state per frame (0: no hand, k: hypothesis k-1) under the costs of :func:`smooth_hand_track`."""
     inf = 1e18
+    # every frame's hypotheses as arrays in one pass (hand, root -- the hand for a compact blob --, has-root, own cost)
+    counts = [len(h) for h in frames_hyps]
+    flat = [c for hyps in frames_hyps for c in hyps]
+    if flat:
+        all_h = np.array([c[0] for c in flat], float).reshape(-1, 2)
+        all_r = np.array([c[1] if c[1] is not None else c[0] for c in flat], float).reshape(-1, 2)
+        all_hr = np.array([c[1] is not None for c in flat], bool)
+        all_u = np.array([c[3] if len(c) > 3 else 0.0 for c in flat], float)
+        if cfg.root_from_top:
+            arm = np.sqrt(((all_h - all_r) ** 2).sum(axis=1))
+            all_u += cfg.smooth_top_cost * (all_hr & (all_h[:, 1] < all_r[:, 1] - 0.2 * arm))
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+    w_hand, w_root = 1.0 / cfg.smooth_hand_px**2, 1.0 / cfg.smooth_root_px**2
+    jump2 = cfg.smooth_max_jump_px**2
     costs = np.zeros(1)
-    hands = np.zeros((0, 2))
-    roots = np.zeros((0, 2))
+    hands = roots = np.zeros((0, 2))
     has_root = np.zeros(0, bool)
     back: list[np.ndarray] = []
-    for hyps in frames_hyps:
-        h = np.array([c[0] for c in hyps], float).reshape(-1, 2)
-        r = np.array([c[1] if c[1] is not None else c[0] for c in hyps], float).reshape(-1, 2)
-        hr = np.array([c[1] is not None for c in hyps], bool)
-        unary = np.array([c[3] if len(c) > 3 else 0.0 for c in hyps], float)
-        if len(hyps) and cfg.root_from_top:
-            arm = np.linalg.norm(h - r, axis=1)
-            unary += cfg.smooth_top_cost * (hr & (h[:, 1] < r[:, 1] - 0.2 * arm))
-        new = np.empty(len(hyps) + 1)
-        ptr = np.zeros(len(hyps) + 1, int)
+    for t, k in enumerate(counts):
+        new = np.empty(k + 1)
+        ptr = np.zeros(k + 1, int)
         stay = costs[0] + cfg.smooth_none_cost
-        leave = costs[1:] + cfg.smooth_enter_cost + cfg.smooth_none_cost
-        if len(leave) and leave.min() < stay:
-            new[0], ptr[0] = leave.min(), 1 + int(np.argmin(leave))
+        if len(costs) > 1:
+            j = int(np.argmin(costs[1:]))
+            leave = costs[1 + j] + cfg.smooth_enter_cost + cfg.smooth_none_cost
+        if len(costs) > 1 and leave < stay:
+            new[0], ptr[0] = leave, 1 + j
         else:
             new[0], ptr[0] = stay, 0
-        if len(hyps):
-            trans = np.full((len(costs), len(hyps)), inf)
+        if k:
+            sl = slice(offsets[t], offsets[t + 1])
+            h, r, hr, unary = all_h[sl], all_r[sl], all_hr[sl], all_u[sl]
+            trans = np.empty((len(costs), k))
             trans[0] = costs[0] + cfg.smooth_enter_cost
             if len(hands):
-                dh = np.linalg.norm(hands[:, None, :] - h[None, :, :], axis=2)
-                dr = np.linalg.norm(roots[:, None, :] - r[None, :, :], axis=2)
+                dh2 = ((hands[:, None, :] - h[None, :, :]) ** 2).sum(axis=2)
+                dr2 = ((roots[:, None, :] - r[None, :, :]) ** 2).sum(axis=2)
                 both = has_root[:, None] & hr[None, :]
                 one = has_root[:, None] != hr[None, :]
-                move = (dh / cfg.smooth_hand_px) ** 2 + np.where(both, (dr / cfg.smooth_root_px) ** 2, 0.0) \
-                    + np.where(one, cfg.smooth_topology_cost, 0.0)
-                move[dh > cfg.smooth_max_jump_px] = inf
+                move = w_hand * dh2 + both * (w_root * dr2) + one * cfg.smooth_topology_cost
+                move[dh2 > jump2] = inf
                 trans[1:] = costs[1:, None] + move
             ptr[1:] = np.argmin(trans, axis=0)
-            new[1:] = trans[ptr[1:], np.arange(len(hyps))] + unary
+            new[1:] = trans[ptr[1:], np.arange(k)] + unary
+            hands, roots, has_root = h, r, hr
+        else:
+            hands, roots, has_root = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool)
         back.append(ptr)
-        costs, hands, roots, has_root = new, h, r, hr
+        costs = new
     states = [0] * len(frames_hyps)
     state = int(np.argmin(costs))
     for t in range(len(frames_hyps) - 1, -1, -1):
@@ -962,6 +997,131 @@ def extend_hidden_hands(hands: np.ndarray, roots: np.ndarray, areas: np.ndarray,
     return out
 
 
+def hidden_hand_hypotheses(frames_hyps: list, cfg: HandTrackerConfig, usual_length: float,
+                           path_roots: Optional[np.ndarray] = None) -> list[list[tuple]]:
+    """Per frame, hidden-hand hypotheses: the hand beyond an arm's visible end, at a length the arm had.
+
+    A hand that goes behind what it holds or a standing object leaves the
+    forearm's blob ending short of it (round 3 of docs/results/vision.md).
+    For every arm hypothesis (root ``r``, axis ``u``, length ``L``, area
+    ``A``) of frame ``t`` -- with ``path_roots`` only those continuing the
+    root of the path chosen without hidden hands -- the hand may be at
+    ``r + u * M``: ``M`` is the longest length of an arm whose root lies
+    within ``hidden_state_root_px``, whose axis within
+    ``hidden_state_angle_deg``, in the previous ``hidden_state_memory``
+    frames, and whose blob had the pixels of the missing piece (at least
+    ``hidden_state_area_frac`` x its width x ``M - L`` more: a thin piece of
+    merged skin is not a hand), when ``L`` is shorter than ``M`` by
+    ``hidden_state_drop_frac`` and ``hidden_drop_px``.  A hidden hand carries
+    its ``M`` on to arms at most ``hidden_state_carry`` frames away, so it
+    stays hidden as long as the arm stays short; only runs of at least
+    ``hidden_state_min_run`` frames are kept.  The same backwards in time.
+    ``M`` is capped at ``usual_length`` (the clip's usual arm: a blob merged
+    with other skin is longer).  Each costs ``hidden_state_cost`` per frame
+    in the joint path, which therefore takes one where the visible end jumps
+    back and forth around it -- the hand disappearing and reappearing -- and
+    not where the arm shortens and lengthens smoothly (turning towards the
+    camera), plus ``hidden_state_arm_cost_share`` of the visible arm's own
+    cost (its motion cost: how little the visible end moves speaks only in
+    part for a hand hidden beyond it).  The arm's width is estimated from area and length as a
+    rectangle with round ends, ``A = w (L + w)``.  Returns (hand, root, area,
+    cost) tuples per frame.
+    """
+    n = len(frames_hyps)
+    out: list[list[tuple]] = [[] for _ in range(n)]
+    rows = [(t, c[0], c[1], c[2], c[3] if len(c) > 3 else 0.0) for t, hyps in enumerate(frames_hyps) for c in hyps if c[1] is not None
+            and (path_roots is None or (np.isfinite(path_roots[t, 0])
+                                        and float(np.linalg.norm(np.asarray(c[1]) - path_roots[t])) <= cfg.hidden_state_root_px))]
+    if not rows:
+        return out
+    frame = np.array([r[0] for r in rows])
+    hand = np.array([r[1] for r in rows], float)
+    root = np.array([r[2] for r in rows], float)
+    area = np.array([r[3] for r in rows])
+    own_cost = np.array([r[4] for r in rows], float)
+    length = np.linalg.norm(hand - root, axis=1)
+    keep = length > 1e-6
+    frame, hand, root, area, length, own_cost = frame[keep], hand[keep], root[keep], area[keep], length[keep], own_cost[keep]
+    if not len(frame):
+        return out
+    axis = (hand - root) / length[:, None]
+    cos_max = math.cos(math.radians(cfg.hidden_state_angle_deg))
+    m = cfg.hidden_state_memory
+    width = (np.sqrt(length**2 + 4.0 * area) - length) / 2.0  # A = w (L + w)
+    for sign in (1, -1):
+        # pairs (i, j): arm j lies in arm i's memory (the m frames before it, or after it going backwards)
+        lo = np.searchsorted(frame, frame - m if sign > 0 else frame + 1, side="left")
+        hi = np.searchsorted(frame, frame if sign > 0 else frame + m, side="left" if sign > 0 else "right")
+        counts = np.maximum(hi - lo, 0)
+        i_idx = np.repeat(np.arange(len(frame)), counts)
+        j_idx = np.repeat(lo, counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+        near = (np.linalg.norm(root[i_idx] - root[j_idx], axis=1) <= cfg.hidden_state_root_px) \
+            & (np.einsum("ij,ij->i", axis[i_idx], axis[j_idx]) >= cos_max)
+        i_idx, j_idx = i_idx[near], j_idx[near]
+        seen = np.zeros(len(frame))
+        ok = (area[j_idx] - area[i_idx]) >= cfg.hidden_state_area_frac * width[j_idx] * (length[j_idx] - length[i_idx])
+        np.maximum.at(seen, i_idx[ok], length[j_idx[ok]])
+        best = np.minimum(seen, usual_length)
+        hidden = np.zeros(len(frame), bool)
+        for _ in range(len(frame)):  # hidden arms carry their remembered length on (each round one step further)
+            now = (length < (1.0 - cfg.hidden_state_drop_frac) * best) & (best - length >= cfg.hidden_drop_px)
+            if np.array_equal(now, hidden):
+                break
+            hidden = now
+            carried = np.zeros(len(frame))
+            sel = hidden[j_idx] & (np.abs(frame[i_idx] - frame[j_idx]) <= cfg.hidden_state_carry)
+            np.maximum.at(carried, i_idx[sel], best[j_idx[sel]])
+            best = np.minimum(np.maximum(seen, carried), usual_length)
+        if cfg.hidden_state_min_run > 1:  # runs of consecutive frames with a hidden arm
+            frames_hidden = np.zeros(n + 2, bool)
+            frames_hidden[frame[hidden] + 1] = True
+            edges = np.diff(frames_hidden.astype(int))
+            starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+            ok_frame = np.zeros(n, bool)
+            for a, b in zip(starts, ends):
+                if b - a >= cfg.hidden_state_min_run:
+                    ok_frame[a:b] = True
+            hidden &= ok_frame[frame]
+        for i in np.nonzero(hidden)[0]:
+            p = root[i] + axis[i] * best[i]
+            out[int(frame[i])].append((p, root[i].copy(), int(area[i]), cfg.hidden_state_cost + cfg.hidden_state_arm_cost_share * own_cost[i]))
+    return out
+
+
+def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
+               cfg: HandTrackerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Viterbi path of :func:`smooth_hand_track` before hidden hands and gaps are filled.
+
+    Returns (T, 2) hand points, (T, 2) arm roots (NaN for a compact blob or
+    no hand) and (T,) the blob areas (0 without a hand).
+    """
+    frames_hyps = [candidate_log.get(t, []) for t in range(frame_count)]
+    states = _viterbi_hands(frames_hyps, cfg)
+    if cfg.hidden_states:
+        # the clip's usual arm length from the path without hidden hands, then the path again with them
+        path_arms = [frames_hyps[t][k - 1] for t, k in enumerate(states) if k > 0 and frames_hyps[t][k - 1][1] is not None]
+        lengths = np.array([float(np.linalg.norm(np.asarray(c[0]) - np.asarray(c[1]))) for c in path_arms])
+        if len(lengths):
+            usual = float(np.quantile(lengths, cfg.hidden_state_quantile))
+            path_roots = np.full((frame_count, 2), np.nan)
+            for t, k in enumerate(states):
+                if k > 0 and frames_hyps[t][k - 1][1] is not None:
+                    path_roots[t] = frames_hyps[t][k - 1][1]
+            extra = hidden_hand_hypotheses(frames_hyps, cfg, usual, path_roots)
+            frames_hyps = [list(h) + e for h, e in zip(frames_hyps, extra)]
+            states = _viterbi_hands(frames_hyps, cfg)
+    hands = np.full((frame_count, 2), np.nan)
+    roots = np.full((frame_count, 2), np.nan)
+    areas = np.zeros(frame_count)
+    for t, k in enumerate(states):
+        if k > 0:
+            hands[t] = frames_hyps[t][k - 1][0]
+            areas[t] = frames_hyps[t][k - 1][2]
+            if frames_hyps[t][k - 1][1] is not None:
+                roots[t] = frames_hyps[t][k - 1][1]
+    return hands, roots, areas
+
+
 def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
                       cfg: Optional[HandTrackerConfig] = None) -> np.ndarray:
     """The hand through a whole clip, chosen jointly over all frames (offline): Viterbi over the hypotheses.
@@ -988,25 +1148,19 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
     Swapping hand and root costs two jumps of the arm's length, so a path
     keeps one assignment along a stretch of frames and the weak per-frame
     prior decides it for the whole stretch -- the causal tracker has to decide
-    it at once.  With ``predict_hidden_hands``, where the chosen arm suddenly
+    it at once.  With ``hidden_states`` (the default) each frame also offers
+    hands hidden beyond the end of the path's arm at a length the arm had
+    (:func:`hidden_hand_hypotheses`; the path is found once without them to
+    know the arm and its usual length, then again with them).  With
+    ``predict_hidden_hands`` (round 2's rule), where the chosen arm suddenly
     ends short of where its hand was, the hand is predicted along the arm
-    (:func:`extend_hidden_hands`).
+    after the path (:func:`extend_hidden_hands`).
     Gaps of at most ``smooth_fill_frames`` between stretches with
     a hand are filled by linear interpolation.  Returns (T, 2) positions, NaN
     where the path has no hand.
     """
     cfg = cfg or HandTrackerConfig()
-    frames_hyps = [candidate_log.get(t, []) for t in range(frame_count)]
-    states = _viterbi_hands(frames_hyps, cfg)
-    out = np.full((frame_count, 2), np.nan)
-    roots = np.full((frame_count, 2), np.nan)
-    areas = np.zeros(frame_count)
-    for t, k in enumerate(states):
-        if k > 0:
-            out[t] = frames_hyps[t][k - 1][0]
-            areas[t] = frames_hyps[t][k - 1][2]
-            if frames_hyps[t][k - 1][1] is not None:
-                roots[t] = frames_hyps[t][k - 1][1]
+    out, roots, areas = joint_path(candidate_log, frame_count, cfg)
     if cfg.predict_hidden_hands:
         out = extend_hidden_hands(out, roots, areas, cfg)
     # short gaps between stretches with a hand: linear interpolation
