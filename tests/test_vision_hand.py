@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, extend_hidden_hands,
-                                     hidden_hand_hypotheses, joined_hands, locate_hand, scene_sample_frames, smooth_hand_track,
-                                     track_hand)
+                                     hidden_hand_hypotheses, hidden_stub_hypotheses, joined_hands, locate_hand,
+                                     scene_sample_frames, smooth_hand_track, track_hand)
 from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
 W, H = 320, 240
@@ -416,3 +416,26 @@ def test_while_coasting_the_joint_path_sees_the_whole_frame():
         assert obs[26].status == TrackStatus.OCCLUDED
         near = [np.linalg.norm(h[0] - path[26]) < 5.0 for h in tracker.candidate_log.get(26, [])]
         assert any(near) == full_frame
+
+
+def test_a_hand_hidden_with_most_of_its_arm_is_put_beyond_the_stub_at_the_arms_root():
+    """Hand and forearm go behind a standing object for 10 frames; only a compact piece at the arm's root stays in
+    view: the path puts the hand at the stub plus the arm it had.  A compact blob where the arm's hand was (the
+    forearm hidden, the hand in view) is not a stub, and a stub that keeps the arm's pixels is not one either."""
+    cfg = HandTrackerConfig()
+    axis = np.array([0.6, 0.8])
+    hands, roots, log = _arm_log([30.0] * 10 + [30.0] * 10 + [30.0] * 10)
+    for t in range(10, 20):
+        log[t] = [(roots[t].copy(), None, 60)]  # the stub: a compact blob at the root
+    out = smooth_hand_track(log, 30, cfg)
+    assert np.abs(out[10:20] - (roots[10:20] + 30.0 * axis)).max() < 1e-6
+    assert np.abs(smooth_hand_track(log, 30, HandTrackerConfig(hidden_stubs=False))[10:20] - roots[10:20]).max() < 1e-6
+    states = [1] * 30
+    frames_hyps = [log[t] for t in range(30)]
+    assert all(len(e) == 1 for e in hidden_stub_hypotheses(frames_hyps, states, cfg, 30.0)[10:20])
+    for t in range(10, 20):
+        frames_hyps[t] = [(hands[t].copy(), None, 110)]  # the hand alone, where the arm's hand was
+    assert not any(hidden_stub_hypotheses(frames_hyps, states, cfg, 30.0))
+    for t in range(10, 20):
+        frames_hyps[t] = [(roots[t].copy(), None, 300)]  # as many pixels as the whole arm
+    assert not any(hidden_stub_hypotheses(frames_hyps, states, cfg, 30.0))

@@ -158,6 +158,8 @@ class HandTrackerConfig:
     hidden_state_carry: int = 3  # ... a hidden hand carries its length on to arms at most this many frames away ...
     hidden_state_min_run: int = 3  # ... in runs of at least this many frames ...
     hidden_state_arm_cost_share: float = 0.25  # ... plus this share of the visible arm's own (motion) cost
+    hidden_stubs: bool = True  # ... and beyond a compact stub where the arm's root was (hidden_stub_hypotheses) ...
+    hidden_stub_root_ratio: float = 0.5  # ... at most this fraction as far from that root as from that arm's hand
     coast_log_full_frame: bool = True  # while coasting, the joint path gets the hypotheses of the whole frame (a fast hand leaves the tracking region)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
@@ -1088,6 +1090,72 @@ def hidden_hand_hypotheses(frames_hyps: list, cfg: HandTrackerConfig, usual_leng
     return out
 
 
+def hidden_stub_hypotheses(frames_hyps: list, states: list[int], cfg: HandTrackerConfig, usual_length: float) -> list[list[tuple]]:
+    """Per frame, the hand hidden beyond a stub of its arm: the path's compact blob where its arm's root was.
+
+    When the hand and most of the forearm go behind a standing object only
+    the piece of the arm at its root stays in view, a compact blob without
+    an axis of its own.  Where the path (``states``, found without hidden
+    hands) is on a compact blob whose centroid lies within
+    ``hidden_state_root_px`` of the root of the path's arm in a frame at most
+    ``hidden_state_memory`` frames before (or after), and that arm's blob had
+    the pixels of the missing piece (``hidden_state_area_frac`` x its width x
+    its length more), the hand may be at the stub plus that arm (its axis
+    and length, capped at ``usual_length``), the nearest such frame in time
+    deciding; stubs at most ``hidden_state_carry`` frames from one carry its
+    arm on; runs shorter than ``hidden_state_min_run`` frames are dropped.
+    Costs as in :func:`hidden_hand_hypotheses`.  Returns (hand, root, area,
+    cost) tuples per frame.
+    """
+    n = len(frames_hyps)
+    out: list[list[tuple]] = [[] for _ in range(n)]
+    chosen = [frames_hyps[t][k - 1] if k > 0 else None for t, k in enumerate(states)]
+    arm_frames = [t for t, c in enumerate(chosen) if c is not None and c[1] is not None]
+    stub_frames = [t for t, c in enumerate(chosen) if c is not None and c[1] is None]
+    if not arm_frames or not stub_frames:
+        return out
+    arm_t = np.array(arm_frames)
+    arm_root = np.array([chosen[t][1] for t in arm_frames], float)
+    arm_hand = np.array([chosen[t][0] for t in arm_frames], float)
+    arm_area = np.array([chosen[t][2] for t in arm_frames], float)
+    arm_len = np.linalg.norm(arm_hand - arm_root, axis=1)
+    arm_width = (np.sqrt(arm_len**2 + 4.0 * arm_area) - arm_len) / 2.0
+    found: dict[int, tuple[np.ndarray, float]] = {}  # stub frame -> (unit axis, length) of the arm it continues
+    for t in stub_frames:
+        c = chosen[t]
+        centre = np.asarray(c[0], float)
+        near = (np.abs(arm_t - t) <= cfg.hidden_state_memory) \
+            & (np.linalg.norm(arm_root - centre, axis=1) <= cfg.hidden_state_root_px) \
+            & (np.linalg.norm(arm_root - centre, axis=1) <= cfg.hidden_stub_root_ratio * np.linalg.norm(arm_hand - centre, axis=1)) \
+            & (arm_len >= cfg.hidden_drop_px) \
+            & (arm_area - c[2] >= cfg.hidden_state_area_frac * arm_width * arm_len)
+        if near.any():
+            j = np.nonzero(near)[0][np.argmin(np.abs(arm_t[near] - t))]
+            found[t] = ((arm_hand[j] - arm_root[j]) / arm_len[j], min(float(arm_len[j]), usual_length))
+    stubs = set(stub_frames)
+    for order in (stub_frames, stub_frames[::-1]):  # carry an arm on through neighbouring stubs
+        for t in order:
+            if t in found:
+                continue
+            near = [u for u in found if abs(u - t) <= cfg.hidden_state_carry]
+            if near:
+                found[t] = found[min(near, key=lambda u: abs(u - t))]
+    run: list[int] = []
+    for t in sorted(found) + [n + cfg.hidden_state_min_run + 1]:
+        if run and t != run[-1] + 1:
+            if len(run) >= cfg.hidden_state_min_run:
+                for u in run:
+                    axis, length = found[u]
+                    c = chosen[u]
+                    centre = np.asarray(c[0], float)
+                    cost = cfg.hidden_state_cost + cfg.hidden_state_arm_cost_share * (c[3] if len(c) > 3 else 0.0)
+                    out[u].append((centre + axis * length, centre.copy(), int(c[2]), cost))
+            run = []
+        if t in stubs:
+            run.append(t)
+    return out
+
+
 def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
                cfg: HandTrackerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The Viterbi path of :func:`smooth_hand_track` before hidden hands and gaps are filled.
@@ -1108,6 +1176,9 @@ def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
                 if k > 0 and frames_hyps[t][k - 1][1] is not None:
                     path_roots[t] = frames_hyps[t][k - 1][1]
             extra = hidden_hand_hypotheses(frames_hyps, cfg, usual, path_roots)
+            if cfg.hidden_stubs:
+                stub = hidden_stub_hypotheses(frames_hyps, states, cfg, usual)
+                extra = [e + x for e, x in zip(extra, stub)]
             frames_hyps = [list(h) + e for h, e in zip(frames_hyps, extra)]
             states = _viterbi_hands(frames_hyps, cfg)
     hands = np.full((frame_count, 2), np.nan)
