@@ -165,7 +165,7 @@ def test_tabletop_objects_meet_target(detected_tabletop):
     assert total >= 12 and found >= 0.95 * total
 
 
-@pytest.mark.xfail(strict=True, reason="median 3.55 px, 84 % kept on this clip (target 3 px, 98 %): hands hidden behind what they "
+@pytest.mark.xfail(strict=True, reason="median 3.51 px, 85 % kept on this clip (target 3 px, 98 %): hands hidden behind what they "
                                        "hold, arm ends mistaken in stretches; docs/results/vision.md")
 def test_tabletop_hand_meets_target(detected_tabletop):
     _, pkg, sim, masks = detected_tabletop
