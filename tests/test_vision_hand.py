@@ -439,3 +439,24 @@ def test_a_hand_hidden_with_most_of_its_arm_is_put_beyond_the_stub_at_the_arms_r
     for t in range(10, 20):
         frames_hyps[t] = [(roots[t].copy(), None, 300)]  # as many pixels as the whole arm
     assert not any(hidden_stub_hypotheses(frames_hyps, states, cfg, 30.0))
+
+
+def test_a_blob_acquired_still_does_not_teach_its_colour_until_it_moves():
+    """A still skin-coloured blob (an object moved while the scene was learnt, the hand hidden) is confirmed after
+    2 s, but the skin model keeps its prior until the track moves; then it learns the colour as before."""
+    bg = textured_background(14)
+    still = bg.copy()
+    cv2.circle(still, (200, 120), 15, SKIN_BGR, -1)
+    prior = AdaptiveSkinModel().mean.copy()
+    for hold in (True, False):
+        tracker = HandTracker(W, H, HandTrackerConfig(still_holds_colour=hold), scene=bg.astype(np.float32))
+        obs = [tracker.step(still) for _ in range(40)]
+        assert obs[-1].measured and np.hypot(obs[-1].xy[0] - 200, obs[-1].xy[1] - 120) < 2.0
+        assert (np.allclose(tracker.skin.mean, prior) and tracker.skin.anchor is None) == hold
+    moved = [draw_scene(bg, (200 + 2.0 * i, 120), distractor_xy=None, noise_seed=i) for i in range(12)]
+    tracker_hold = HandTracker(W, H, scene=bg.astype(np.float32))
+    for _ in range(40):
+        tracker_hold.step(still)
+    for f in moved:
+        tracker_hold.step(f)
+    assert not np.allclose(tracker_hold.skin.mean, prior)  # it moved: the colour is learnt

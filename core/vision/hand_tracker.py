@@ -97,7 +97,9 @@ class HandTrackerConfig:
     confirm_frames: int = 3  # consecutive detections before a candidate becomes the track
     min_motion_px: float = 3.0  # ... over which it must move this far (net): still things are not the hand ...
     min_motion_fraction: float = 0.6  # ... and change this much of its area (summed over frames, frame differencing)
-    still_confirm_frames: int = 30  # with a scene learnt from the video, a blob seen this long is confirmed unmoving (2 s: a moving hand is preferred)
+    still_confirm_frames: int = 30  # with a scene learnt from the video, a blob seen this long is confirmed unmoving (2 s: a moving hand is preferred) ...
+    still_holds_colour: bool = True  # ... but its colour is not learnt as skin ...
+    still_release_px: float = 6.0  # ... until the track has moved this far from where it was acquired
     roi_margin_px: int = 16  # margin of the tracking region around the prediction and the arm's last box
     scene_threshold: float = 12.0  # summed |B|+|G|+|R| difference from the static scene that counts as foreground ...
     scene_spread_factor: float = 2.5  # ... plus this many times the pixel's mean absolute deviation
@@ -366,6 +368,7 @@ class HandTracker:
         self._since_loss = False
         self._prev_grey: Optional[np.ndarray] = None
         self.frames_tracked = 0  # measured frames since the (last) acquisition
+        self._colour_hold: Optional[np.ndarray] = None  # where a still blob was acquired, until it moves
         self.steady = 0  # consecutive frames in state TRACKING
         self.track_area = 0.0  # running mean of the tracked blob's area (px)
         self.root: Optional[np.ndarray] = None  # the tracked arm's root end (px), None for a compact blob
@@ -582,6 +585,11 @@ class HandTracker:
             # the scene holds no hand: skin foreground that persists is the hand, moving or not
             still = [c for c in new if c.hits >= self.cfg.still_confirm_frames]
             chosen = max(still, key=lambda c: c.area, default=None)
+            # a still blob may be clutter (an object moved while the scene was learnt): its colour is not learnt
+            # as this person's skin until it moves like a hand
+            self._colour_hold = chosen.xy.copy() if chosen is not None and self.cfg.still_holds_colour else None
+        else:
+            self._colour_hold = None
         if chosen is None:
             return HandObservation(self.frame, TrackStatus.SEARCHING, None, False)
         self.kf = self._new_filter(chosen.xy)
@@ -862,6 +870,11 @@ class HandTracker:
         if not obs.measured or obs.xy is None or self._assigned is None:
             self.steady = 0
             return
+        if self._colour_hold is not None:
+            if float(np.hypot(obs.xy[0] - self._colour_hold[0], obs.xy[1] - self._colour_hold[1])) < self.cfg.still_release_px:
+                return  # acquired still and not moved yet: the skin model keeps its prior
+            self._colour_hold = None
+            self.frames_tracked = 0  # it moved: bootstrap the colour from it now
         self.frames_tracked += 1
         self.steady = self.steady + 1 if obs.status == TrackStatus.TRACKING else 0
         bootstrap = self.frames_tracked <= self.cfg.bootstrap_frames
