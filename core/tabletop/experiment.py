@@ -285,6 +285,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("")
     for g, info in meta["groups"].items():
         L.append(f"- {g}: trained on {len(info['train'])} sequences; HMM states {info['info'].get('n_states')}; "
-                 f"vicinity widening (a, b) {info['axis_scale']}, vertical floor (b >= kappa a) {info.get('vertical_floor')}; unmatched labels {info['info'].get('unmatched_labels')}")
+                 f"vicinity widening (a, b) {info['axis_scale']}, vertical floor (b >= kappa a) {info.get('vertical_floor')}; "
+                 f"detection rules (calibrated on held-out replays) {info['info'].get('detection_rule')}; unmatched labels {info['info'].get('unmatched_labels')}")
     L.append("")
     return "\n".join(L)
