@@ -1133,26 +1133,31 @@ def hidden_stub_hypotheses(frames_hyps: list, states: list[int], cfg: HandTracke
     arm_area = np.array([chosen[t][2] for t in arm_frames], float)
     arm_len = np.linalg.norm(arm_hand - arm_root, axis=1)
     arm_width = (np.sqrt(arm_len**2 + 4.0 * arm_area) - arm_len) / 2.0
+    stub_t = np.array(stub_frames)
+    centre = np.array([chosen[t][0] for t in stub_frames], float)
+    stub_area = np.array([chosen[t][2] for t in stub_frames], float)
+    d_root = np.sqrt(((arm_root[None, :, :] - centre[:, None, :]) ** 2).sum(axis=2))  # (stubs, arms)
+    d_hand = np.sqrt(((arm_hand[None, :, :] - centre[:, None, :]) ** 2).sum(axis=2))
+    dt = np.abs(arm_t[None, :] - stub_t[:, None]).astype(float)
+    near = (dt <= cfg.hidden_state_memory) & (d_root <= cfg.hidden_state_root_px) \
+        & (d_root <= cfg.hidden_stub_root_ratio * d_hand) & (arm_len >= cfg.hidden_drop_px)[None, :] \
+        & (arm_area[None, :] - stub_area[:, None] >= (cfg.hidden_state_area_frac * arm_width * arm_len)[None, :])
+    dt[~near] = np.inf
+    nearest = np.argmin(dt, axis=1)  # per stub the arm nearest in time among those it continues
     found: dict[int, tuple[np.ndarray, float]] = {}  # stub frame -> (unit axis, length) of the arm it continues
-    for t in stub_frames:
-        c = chosen[t]
-        centre = np.asarray(c[0], float)
-        near = (np.abs(arm_t - t) <= cfg.hidden_state_memory) \
-            & (np.linalg.norm(arm_root - centre, axis=1) <= cfg.hidden_state_root_px) \
-            & (np.linalg.norm(arm_root - centre, axis=1) <= cfg.hidden_stub_root_ratio * np.linalg.norm(arm_hand - centre, axis=1)) \
-            & (arm_len >= cfg.hidden_drop_px) \
-            & (arm_area - c[2] >= cfg.hidden_state_area_frac * arm_width * arm_len)
-        if near.any():
-            j = np.nonzero(near)[0][np.argmin(np.abs(arm_t[near] - t))]
-            found[t] = ((arm_hand[j] - arm_root[j]) / arm_len[j], min(float(arm_len[j]), usual_length))
+    for i in np.nonzero(near.any(axis=1))[0]:
+        j = nearest[i]
+        found[int(stub_t[i])] = ((arm_hand[j] - arm_root[j]) / arm_len[j], min(float(arm_len[j]), usual_length))
     stubs = set(stub_frames)
     for order in (stub_frames, stub_frames[::-1]):  # carry an arm on through neighbouring stubs
         for t in order:
             if t in found:
                 continue
-            near = [u for u in found if abs(u - t) <= cfg.hidden_state_carry]
-            if near:
-                found[t] = found[min(near, key=lambda u: abs(u - t))]
+            for d in range(1, cfg.hidden_state_carry + 1):
+                u = t - d if t - d in found else (t + d if t + d in found else None)
+                if u is not None:
+                    found[t] = found[u]
+                    break
     run: list[int] = []
     for t in sorted(found) + [n + cfg.hidden_state_min_run + 1]:
         if run and t != run[-1] + 1:
@@ -1192,8 +1197,9 @@ def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
             if cfg.hidden_stubs:
                 stub = hidden_stub_hypotheses(frames_hyps, states, cfg, usual)
                 extra = [e + x for e, x in zip(extra, stub)]
-            frames_hyps = [list(h) + e for h, e in zip(frames_hyps, extra)]
-            states = _viterbi_hands(frames_hyps, cfg)
+            if any(extra):
+                frames_hyps = [list(h) + e for h, e in zip(frames_hyps, extra)]
+                states = _viterbi_hands(frames_hyps, cfg)
     hands = np.full((frame_count, 2), np.nan)
     roots = np.full((frame_count, 2), np.nan)
     areas = np.zeros(frame_count)
