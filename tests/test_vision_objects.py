@@ -217,3 +217,23 @@ def _one_box_per_placement(rows):
         b = prev[0]
         out.append(type(r)(r.frame, r.camera, r.object, r.type, b.x, b.y, b.w, b.h))
     return out
+
+
+def test_an_object_put_back_elsewhere_keeps_its_id():
+    """Object permanence: a cup taken and put down at another place (a new placement id) is the same cup;
+    a second cup standing at the same time is another object."""
+    from core.formats import ObjectRow
+    from core.vision.objects import persistent_object_ids
+
+    rows = ([ObjectRow(f, "cam1", "cup-1", "cup", 10, 10, 8, 8) for f in range(0, 5)]
+            + [ObjectRow(f, "cam1", "cup-2", "cup", 40, 30, 8, 8) for f in range(8, 12)]
+            + [ObjectRow(f, "cam1", "cup-3", "cup", 70, 30, 8, 8) for f in range(10, 12)]
+            + [ObjectRow(f, "cam1", "tea-1", "tea", 20, 20, 8, 8) for f in range(0, 12)]
+            + [ObjectRow(f, "cam2", "cup-7", "cup", 12, 11, 8, 8) for f in range(0, 3)])
+    out = persistent_object_ids(rows)
+    ids = {(r.camera, r.frame, r.x): r.object for r in out}
+    assert {ids[("cam1", f, 10)] for f in range(5)} == {ids[("cam1", f, 40)] for f in range(8, 12)} == {"cup-1"}
+    assert {ids[("cam1", f, 70)] for f in (10, 11)} == {"cup-2"}
+    assert {r.object for r in out if r.type == "tea"} == {"tea-1"}
+    assert {r.object for r in out if r.camera == "cam2"} == {"cup-1"}
+    assert len(out) == len(rows)

@@ -943,3 +943,63 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
 
 def _rows_of(p: _Placement) -> list[ObjectRow]:
     return [ObjectRow(int(f), p.camera, p.id, p.type, *(float(v) for v in p.xywh)) for f in p.frames]
+
+
+def persistent_object_ids(rows: list[ObjectRow]) -> list[ObjectRow]:
+    """One id per physical object and camera over the whole sequence (object permanence).
+
+    The per-view placements and the fusion name an object anew where it
+    is put down at another place or added to a view from the others, so a
+    cup taken and put back elsewhere came out as ``cup-1`` then ``cup-2``:
+    the taken ``cup-1`` then stays missing for good, and the recogniser
+    reads "the hand carries an object" (Li et al.'s object lost after the
+    hand moved away) for the rest of the sequence.  Per camera, in frame
+    order: an id that appears while an object of its type with an earlier
+    id is absent continues that object (the most recently seen one); else
+    it is a new object.  Ids are ``<type>-<k>`` numbered per camera.
+    """
+    by_cam: dict[str, list[ObjectRow]] = {}
+    for r in rows:
+        by_cam.setdefault(r.camera, []).append(r)
+    out: list[ObjectRow] = []
+    for cam, rs in sorted(by_cam.items()):
+        rs.sort(key=lambda r: (r.frame, r.object))
+        alias: dict[str, str] = {}  # id as given -> persistent id
+        last_seen: dict[str, int] = {}  # persistent id -> last frame present
+        types: dict[str, str] = {}
+        counts: dict[str, int] = {}
+        k = 0
+        while k < len(rs):
+            f = rs[k].frame
+            frame_rows = []
+            while k < len(rs) and rs[k].frame == f:
+                frame_rows.append(rs[k])
+                k += 1
+            used = {alias[r.object] for r in frame_rows if r.object in alias}
+            for r in frame_rows:
+                if r.object not in alias:
+                    free = [pid for pid, t in types.items() if t == r.type and pid not in used and last_seen[pid] < f]
+                    if free:
+                        pid = max(free, key=lambda p: last_seen[p])
+                    else:
+                        counts[r.type] = counts.get(r.type, 0) + 1
+                        pid = f"{r.type}-{counts[r.type]}"
+                        while pid in types:
+                            counts[r.type] += 1
+                            pid = f"{r.type}-{counts[r.type]}"
+                        types[pid] = r.type
+                    alias[r.object] = pid
+                    used.add(pid)
+                pid = alias[r.object]
+                if last_seen.get(pid) == f:
+                    # two given ids of one object in one frame: the second is another object from now on
+                    counts[r.type] = counts.get(r.type, 0) + 1
+                    pid = f"{r.type}-{counts[r.type]}"
+                    while pid in types:
+                        counts[r.type] += 1
+                        pid = f"{r.type}-{counts[r.type]}"
+                    types[pid] = r.type
+                    alias[r.object] = pid
+                last_seen[pid] = f
+                out.append(replace(r, object=pid))
+    return sorted(out, key=lambda r: (r.frame, r.camera, r.object))

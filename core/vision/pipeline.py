@@ -32,7 +32,7 @@ from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePa
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
-from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views, load_templates, templates_for_camera
+from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views, load_templates, persistent_object_ids, templates_for_camera
 from .skin import AdaptiveSkinModel, median_scene
 
 TEMPLATES_DIR = "templates"
@@ -135,7 +135,8 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
     if recognizers and len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras):
         # calibrated views: objects found in several views fill the views where they are hidden or missed
         rows = fuse_camera_views(rows, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras})
-    objects = ObjectTable.from_rows(rows) if recognizers else None
+    # an object put down elsewhere, or added from the other views, keeps the id it had (object permanence)
+    objects = ObjectTable.from_rows(persistent_object_ids(rows)) if recognizers else None
     return HandTable(hand_xy), objects
 
 
