@@ -968,6 +968,12 @@ def persistent_object_ids(rows: list[ObjectRow]) -> list[ObjectRow]:
         last_seen: dict[str, int] = {}  # persistent id -> last frame present
         types: dict[str, str] = {}
         counts: dict[str, int] = {}
+
+        def new_id(typ: str) -> str:
+            counts[typ] = counts.get(typ, 0) + 1
+            types[f"{typ}-{counts[typ]}"] = typ
+            return f"{typ}-{counts[typ]}"
+
         k = 0
         while k < len(rs):
             f = rs[k].frame
@@ -979,27 +985,13 @@ def persistent_object_ids(rows: list[ObjectRow]) -> list[ObjectRow]:
             for r in frame_rows:
                 if r.object not in alias:
                     free = [pid for pid, t in types.items() if t == r.type and pid not in used and last_seen[pid] < f]
-                    if free:
-                        pid = max(free, key=lambda p: last_seen[p])
-                    else:
-                        counts[r.type] = counts.get(r.type, 0) + 1
-                        pid = f"{r.type}-{counts[r.type]}"
-                        while pid in types:
-                            counts[r.type] += 1
-                            pid = f"{r.type}-{counts[r.type]}"
-                        types[pid] = r.type
+                    pid = max(free, key=lambda p: last_seen[p]) if free else new_id(r.type)
                     alias[r.object] = pid
                     used.add(pid)
                 pid = alias[r.object]
                 if last_seen.get(pid) == f:
                     # two given ids of one object in one frame: the second is another object from now on
-                    counts[r.type] = counts.get(r.type, 0) + 1
-                    pid = f"{r.type}-{counts[r.type]}"
-                    while pid in types:
-                        counts[r.type] += 1
-                        pid = f"{r.type}-{counts[r.type]}"
-                    types[pid] = r.type
-                    alias[r.object] = pid
+                    pid = alias[r.object] = new_id(r.type)
                 last_seen[pid] = f
                 out.append(replace(r, object=pid))
     return sorted(out, key=lambda r: (r.frame, r.camera, r.object))
