@@ -172,6 +172,6 @@ def test_mixture_emission_is_the_scaled_semi_continuous_density(hmms):
         m = hmms.models_[names[pf.prim[n]]]
         comp = np.log(m.mixweights_[pf.state[n]]) - 0.5 * np.sum((x - mu * pf.theta[n]) ** 2 / var + np.log(var), axis=1)
         want = np.logaddexp.reduce(comp) + np.log(m.discrete_[pf.state[n], y])
-        assert got[n] == pytest.approx(want, abs=1e-9)
+        assert got[n] == pytest.approx(want, abs=1e-3)  # float32 densities
     with pytest.raises(ValueError, match="emission"):
         ParticleFilter(tables, FilterParams(emission="codebook"), np.random.default_rng(0))

@@ -80,7 +80,7 @@ class SpotterTables:
         self.flat_log_norm = -0.5 * np.log(self.var.reshape(P * S, D)).sum(axis=1)
         self.flat_log_sym_t = np.ascontiguousarray(self.log_sym.reshape(P * S, -1).T)  # (V, P*S)
         if self.log_mix is not None:
-            self.flat_mix_t = np.ascontiguousarray(np.exp(self.log_mix.reshape(P * S, -1)).T)  # (K, P*S)
+            self.flat_mix_t32 = np.ascontiguousarray(np.exp(self.log_mix.reshape(P * S, -1)).T, dtype=np.float32)  # (K, P*S)
             self.cb_inv_var = 1.0 / self.codebook_vars
             self.cb_mean_inv_var = self.codebook_means * self.cb_inv_var
             self.cb_mean2_inv_var = self.codebook_means**2 * self.cb_inv_var
@@ -194,6 +194,7 @@ class ParticleFilter:
         self.term = np.ones(N, dtype=bool)
         self.theta = np.ones((N, D))
         self.weight = np.full(N, 1.0 / N)
+        self._z32 = np.ones((2 * D + 1, N), dtype=np.float32)  # the mixture emission's stacked (theta, theta^2, 1)
         self.started = False
         self.prior_cum = np.cumsum(np.full(tables.n_models, 1.0 / tables.n_models))
         self.restart_cum = self.prior_cum
@@ -305,12 +306,17 @@ class ParticleFilter:
         if self.params.emission == "mixture" and t.log_mix is not None:
             # sum_d (x_d - theta_d mu_kd)^2 / var_kd expanded into two (K, D) x (D, N) products; (K, N) layout
             # because numpy reduces over a short leading axis much faster than over a short trailing one
-            theta_t = self.theta.T
+            # float32: the weights need no more, and the (K, N) passes are a third faster
+            D = self.theta.shape[1]
+            z = self._z32  # (2D + 1, N): theta, theta^2 and 1 stacked for one product
+            z[:D] = self.theta.T
+            np.multiply(z[:D], z[:D], out=z[D : 2 * D])
             w = np.hstack([x[None, :] * t.cb_mean_inv_var, -0.5 * t.cb_mean2_inv_var, (t.cb_log_norm - 0.5 * (t.cb_inv_var @ (x * x)))[:, None]])
-            lp = w @ np.vstack([theta_t, theta_t * theta_t, np.ones((1, theta_t.shape[1]))])  # log N(x; theta * mu_k, var_k), (K, N)
+            lp = w.astype(np.float32) @ z  # log N(x; theta * mu_k, var_k), (K, N)
             mx = lp.max(axis=0)
             lp -= mx
-            ll = mx + np.log(np.einsum("kn,kn->n", np.take(t.flat_mix_t, j, axis=1), np.exp(lp, out=lp)) + 1e-300)
+            dens = np.einsum("kn,kn->n", np.take(t.flat_mix_t32, j, axis=1), np.exp(lp, out=lp))
+            ll = mx.astype(np.float64) + np.log(dens.astype(np.float64) + 1e-300)
             if y >= 0:
                 ll = ll + t.flat_log_sym_t[y, j]
             return ll
