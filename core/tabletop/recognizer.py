@@ -585,8 +585,7 @@ class TabletopRecognizer(Recognizer):
             raise ValueError(f"calibration must be 'held_out' or 'self', got {mode!r}")
         if mode == "self" or len(samples) < 2:
             return [(self, s) for s in samples]
-        params = {f.name: getattr(self.train_params_, f.name) for f in fields(TrainParams)}
-        params["calibrate_detection"] = False
+        params = {**asdict(self.train_params_), "calibrate_detection": False}
         out = []
         for k, sample in enumerate(samples):
             own = {primitive_symbol(l.label, l.object) for l in sample[1].layer("primitive")}
