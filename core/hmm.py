@@ -362,6 +362,7 @@ class TiedMixtureHMMSet:
         weight_floor: float = 1e-4,
         symbol_floor: float = 1e-3,
         update_codebook: bool = True,
+        mixture_prior: float = 0.0,
         seed: int = 0,
     ) -> tuple["TiedMixtureHMMSet", FitReport]:
         """Train one left-right HMM per name on its labeled segments, jointly with a tied codebook.
@@ -453,7 +454,7 @@ class TiedMixtureHMMSet:
                 # the E-step above evaluated the current parameters; stop without another M-step
                 break
             prev = ll
-            hmms._m_step(stats, masks, weight_floor, symbol_floor, update_codebook)
+            hmms._m_step(stats, masks, weight_floor, symbol_floor, update_codebook, mixture_prior)
         return hmms, report
 
     def _e_step(self, data: Mapping[str, list[tuple[np.ndarray, Optional[np.ndarray]]]]) -> tuple[float, dict[str, Any]]:
@@ -528,7 +529,8 @@ class TiedMixtureHMMSet:
             }
         return total, {"models": per_model, "cb_w": cb_w, "cb_x": cb_x, "cb_xx": cb_xx}
 
-    def _m_step(self, stats: dict[str, Any], masks: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]], weight_floor: float, symbol_floor: float, update_codebook: bool) -> None:
+    def _m_step(self, stats: dict[str, Any], masks: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]], weight_floor: float, symbol_floor: float, update_codebook: bool,
+                mixture_prior: float = 0.0) -> None:
         for name, s in stats["models"].items():
             m = self.models_[name]
             start_mask, trans_mask, end_mask = masks[name]
@@ -544,6 +546,9 @@ class TiedMixtureHMMSet:
             m.transmat_ = np.where(visited[:, None], trans / np.where(visited, rows, 1.0)[:, None], m.transmat_)
             m.endprob_ = np.where(visited, end / np.where(visited, rows, 1.0), m.endprob_)
             mix = s["mix"]
+            if mixture_prior > 0:
+                # MAP weights under a Dirichlet prior centred on the model's pooled weights
+                mix = mix + mixture_prior * _normalise(mix.sum(axis=0))[None]
             has = mix.sum(axis=1) > 1e-12
             new_mix = _normalise_rows(mix + weight_floor * mix.sum(axis=1, keepdims=True).clip(min=1e-12))
             m.mixweights_ = np.where(has[:, None], new_mix, m.mixweights_)

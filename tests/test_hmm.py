@@ -177,3 +177,23 @@ def test_window_likelihood_is_the_forward_with_free_start_and_no_exit(trained):
     assert hmms.window_log_likelihood("up", x[:4], y[:4]) == pytest.approx(math.log(total), rel=1e-9)
     # a window cut from the middle of a primitive fits its own model better than the reversed one
     assert hmms.window_log_likelihood("up", x[4:], y[4:]) > hmms.window_log_likelihood("down", x[4:], y[4:])
+
+
+def test_mixture_prior_pulls_state_weights_towards_the_models_pooled_weights():
+    """MAP mixture weights (Dirichlet prior on the model's pooled weights): a state also covers the
+    codebook entries its neighbours use, in proportion to the prior's pseudo-frames; 0 is plain ML."""
+    rng = np.random.default_rng(3)
+    seqs = {"up": _make_sequences(rng, [0.0, 1.0, 2.0], n=4)}
+    kw = dict(n_states=3, n_codebook=3, n_symbols=3, max_jump=1, n_iter=10, seed=1)
+    ml, _ = TiedMixtureHMMSet.fit(seqs, **kw)
+    mild, _ = TiedMixtureHMMSet.fit(seqs, mixture_prior=5.0, **kw)
+    strong, _ = TiedMixtureHMMSet.fit(seqs, mixture_prior=1e6, **kw)
+
+    def spread(h):  # the mean (over states) weight off each state's main codebook entry
+        c = h.models_["up"].mixweights_
+        return float((1.0 - c.max(axis=1)).mean())
+
+    assert spread(ml) < spread(mild) < spread(strong)
+    c = strong.models_["up"].mixweights_
+    np.testing.assert_allclose(c, np.broadcast_to(c.mean(axis=0), c.shape), atol=1e-3)  # every state the pooled weights
+    np.testing.assert_allclose(c.sum(axis=1), 1.0)

@@ -205,3 +205,16 @@ def test_top_down_repeat_keeps_the_last_detection_possible(model):
             assert model.segment_prior(typ, kinds[0], [sym], True, 1, False)[0][i] == 0
             return
     pytest.skip("no primitive whose repeat the task data exclude")
+
+
+def test_ablation_command_scores_one_setting(tabletop_small, tmp_path):
+    from core.tabletop.ablation import run_ablation
+
+    data, _ = tabletop_small
+    out = run_ablation(data, ["cam1"], ["p1"], {"mixture_prior": 0.0}, {"N": 200}, seed=1)
+    assert out["persons"] == ["p1"] and out["truth"] > 0
+    assert out["per"] == pytest.approx(round(100.0 * (out["S"] + out["I"] + out["D"]) / out["truth"], 1))
+    with pytest.raises(ValueError, match="--cameras: cam9"):
+        run_ablation(data, ["cam9"], ["p1"], {}, {})
+    with pytest.raises(FileNotFoundError, match="manifest.json"):
+        run_ablation(tmp_path, None, None, {}, {})
