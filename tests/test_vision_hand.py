@@ -460,3 +460,38 @@ def test_a_blob_acquired_still_does_not_teach_its_colour_until_it_moves():
     for f in moved:
         tracker_hold.step(f)
     assert not np.allclose(tracker_hold.skin.mean, prior)  # it moved: the colour is learnt
+
+
+def test_the_joint_path_leaves_a_wrong_piece_of_skin_for_the_moving_hand():
+    """Round 4: the path starts on the only skin in view (the stub of an arm whose hand is hidden); when the hand
+    appears 32 px away and moves, the path moves to it.  Under the untruncated quadratic motion cost the jump
+    ((32 / 8)^2 = 16) costs more than staying on the still stub for 30 frames (30 x 0.4; smooth_switch_cost=0)."""
+    n = 40
+    stub = np.array([100.0, 100.0])
+    hand = np.stack([127.0 + 0.5 * np.arange(n), np.full(n, 100.0)], axis=1)
+    log = {t: [(stub, None, 60, 0.4 if t >= 10 else 0.0)] + ([(hand[t], None, 120, 0.0)] if t >= 10 else []) for t in range(n)}
+    path = smooth_hand_track(log, n, HandTrackerConfig())
+    assert np.abs(path[:10] - stub).max() < 1e-6
+    assert np.abs(path[10:] - hand[10:]).max() < 1e-6
+    held = smooth_hand_track(log, n, HandTrackerConfig(smooth_switch_cost=0.0))
+    assert np.abs(held[10:] - stub).max() < 1e-6
+
+
+def test_a_blob_cut_by_the_tracking_region_is_seen_whole():
+    """Round 4: an arm reaching out of the tracking region next to the tracked hand is segmented on the full
+    frame, so its far end (where its hand is) is among the frame's hypotheses, not the end the region cut."""
+    bg = textured_background(9)
+    n = 24
+    frames = []
+    for t in range(n):
+        img = bg.copy()
+        cv2.circle(img, (60 + 2 * t, 120), 10, SKIN_BGR, -1)
+        if t >= 20:
+            cv2.line(img, (135, 122), (230, 150), SKIN_BGR, 12)
+        frames.append(img)
+    for redo in (True, False):
+        tracker = HandTracker(W, H, HandTrackerConfig(redo_cut_blobs=redo), scene=bg)
+        obs = [tracker.step(f) for f in frames]
+        assert obs[19].measured and abs(obs[19].xy[0] - 98.0) < 3.0
+        far = [float(np.linalg.norm(h[0] - (226.0, 149.0))) < 6.0 for t in range(20, n) for h in tracker.candidate_log.get(t, [])]
+        assert any(far) == redo

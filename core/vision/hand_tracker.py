@@ -101,6 +101,7 @@ class HandTrackerConfig:
     still_holds_colour: bool = True  # ... but its colour is not learnt as skin ...
     still_release_px: float = 6.0  # ... until the track has moved this far from where it was acquired
     roi_margin_px: int = 16  # margin of the tracking region around the prediction and the arm's last box
+    redo_cut_blobs: bool = True  # any blob near the prediction cut by the tracking region's edge (not only the tracked one) sends the frame to full-frame segmentation
     scene_threshold: float = 12.0  # summed |B|+|G|+|R| difference from the static scene that counts as foreground ...
     scene_spread_factor: float = 2.5  # ... plus this many times the pixel's mean absolute deviation
     scene_rate: float = 0.3  # static-scene learning rate per update
@@ -129,6 +130,7 @@ class HandTrackerConfig:
     smooth_hand_px: float = 8.0  # offline smoothing (smooth_hand_track): scale of the hand's frame-to-frame motion ...
     smooth_root_px: float = 5.0  # ... and of the arm root's
     smooth_max_jump_px: float = 40.0  # the hand does not jump farther between frames
+    smooth_switch_cost: float = 6.0  # the motion cost of one frame (hand, root, topology) is at most this, within smooth_max_jump_px (0: not truncated)
     smooth_none_cost: float = 9.0  # per frame reported without a hand
     smooth_enter_cost: float = 6.0  # to start or end a stretch without a hand
     smooth_topology_cost: float = 2.0  # between an arm blob and a compact blob (the forearm appears or hides)
@@ -714,8 +716,11 @@ class HandTracker:
                 continue  # far too small to be the hand that was tracked
             if best is None or d2 < best[0]:
                 best = (d2, g, i)
-        if best is not None and not final and self._touches_region_edge(best[1].blob, region):
-            kf.x, kf.P = x_prior, P_prior  # redo on the full frame
+        if not final and ((best is not None and self._touches_region_edge(best[1].blob, region))
+                          or (self.cfg.redo_cut_blobs and any(self._touches_region_edge(g.blob, region) for g in log))):
+            # a blob cut by the region has the wrong ends (the hand of an arm reaching out of it is missing from
+            # the hypotheses while the track sits on another piece): redo on the full frame
+            kf.x, kf.P = x_prior, P_prior
             return None
         self._log_candidates(self.frame, log)
         self._logged_geoms = log
@@ -941,6 +946,10 @@ def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
                 both = has_root[:, None] & hr[None, :]
                 one = has_root[:, None] != hr[None, :]
                 move = w_hand * dh2 + both * (w_root * dr2) + one * cfg.smooth_topology_cost
+                if cfg.smooth_switch_cost > 0:
+                    # a truncated quadratic: moving to another blob (an identity switch) costs at most this, so a
+                    # path that started on the wrong piece of skin is not held there by the size of the jump back
+                    move = np.minimum(move, cfg.smooth_switch_cost)
                 move[dh2 > jump2] = inf
                 trans[1:] = costs[1:, None] + move
             ptr[1:] = np.argmin(trans, axis=0)
@@ -1222,7 +1231,11 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
 
     - motion: ``(|hand_t - hand_t-1| / smooth_hand_px)^2 + (|root_t - root_t-1| / smooth_root_px)^2``
       (infinite beyond ``smooth_max_jump_px``), ``smooth_topology_cost`` when
-      only one of the two has a root;
+      only one of the two has a root; the sum at most ``smooth_switch_cost``
+      (a truncated quadratic: a jump to another blob is an identity switch of
+      a fixed price, so a path that began on the wrong piece of skin -- the
+      stub of an arm whose hand is hidden at the clip's start -- moves to the
+      hand once the hand's own evidence outweighs it, within the jump limit);
     - ``smooth_top_cost`` per frame whose hand end lies above its root end
       (with ``root_from_top``: the person is behind the table, the arm comes
       from above; a fixed anchor point "where the arm comes from", the median

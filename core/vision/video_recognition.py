@@ -17,7 +17,9 @@ exact observations.  Each test package is recognised three times:
   view templates the package carries, SIFT + NCC, views fused).
 
 The detected packages are written under ``DIR/detected`` once and reused on a
-rerun (the detection is the slow part: a few minutes per package).  The
+rerun (the detection is the slow part: a few minutes per package, nearly all of
+it the objects); ``--objects-from EARLIER/detected`` re-detects only the hand
+and keeps the objects detected there.  The
 sequences are the ones of the default dataset of the same seed
 (``core.sim.tabletop.simulate_sequence``), so ``exact`` agrees with the
 experiment's figures for those repetitions.  Prints a table and writes
@@ -32,7 +34,7 @@ import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 from ..evaluation import score_primitives
 from ..formats import load_package, read_annotations, write_annotations, write_package
@@ -60,8 +62,12 @@ def _simulated(seed: int, person: str, task: str, rep: int, root: Path, video: b
     return pkg_dir
 
 
-def _without_observations(pkg_dir: Path, root: Path) -> Path:
-    """A copy of a package with its videos and templates but no hand2d.csv / objects.csv (what a user uploads)."""
+def _without_observations(pkg_dir: Path, root: Path, objects_csv: Optional[Path] = None) -> Path:
+    """A copy of a package with its videos and templates but no hand2d.csv / objects.csv (what a user uploads).
+
+    With ``objects_csv`` (an earlier run's detected objects) the copy carries that file as its objects.csv, so
+    the detection finds only the hand and keeps those objects.
+    """
     bare = root / pkg_dir.name
     if bare.exists():
         shutil.rmtree(bare)
@@ -75,28 +81,47 @@ def _without_observations(pkg_dir: Path, root: Path) -> Path:
     meta = pkg.meta.model_copy(deep=True)
     meta.hand = None
     meta.objects = None
+    if objects_csv is not None:
+        shutil.copy2(objects_csv, bare / "objects.csv")
+        meta.objects = "objects.csv"
     write_package(bare, meta)
     return bare
 
 
-def _variants(video_root: Path, det_root: Path, bare_root: Path, sid_dir: Path) -> dict[str, Any]:
-    """The three observation kinds of one rendered package (detecting it once, cached under ``det_root``)."""
+def _variants(video_root: Path, det_root: Path, bare_root: Path, sid_dir: Path,
+              objects_from: Optional[Path] = None) -> dict[str, Any]:
+    """The three observation kinds of one rendered package (detecting it once, cached under ``det_root``).
+
+    With ``objects_from`` (an earlier run's ``detected`` folder) a package detected there keeps its detected
+    objects and only the hand is detected again (after a hand-tracker change).
+    """
     det = det_root / sid_dir.name
     if not (det / "sequence.json").exists():
-        detect_package(_without_observations(sid_dir, bare_root), det_root)
+        objects_csv = None
+        if objects_from is not None:
+            earlier = load_package(objects_from / sid_dir.name, check_videos=False) if (objects_from / sid_dir.name / "sequence.json").exists() else None
+            if earlier is not None and earlier.meta.objects:
+                objects_csv = objects_from / sid_dir.name / earlier.meta.objects
+        detect_package(_without_observations(sid_dir, bare_root, objects_csv), det_root)
     exact = load_package(sid_dir, check_videos=False)
     detected = load_package(det, check_videos=False)
     return {"exact": exact, "video hand": replace(exact, hand=detected.hand), "video hand + objects": detected}
 
 
 def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple[str, ...] = tuple(tt.PERSONS),
-        tasks: tuple[str, ...] = tt.TASKS, train_from: str = "same") -> dict[str, Any]:
+        tasks: tuple[str, ...] = tt.TASKS, train_from: str = "same", objects_from: Optional[Path] = None) -> dict[str, Any]:
     """``train_from="same"``: each condition's models are trained on the training sequences' observations of
     the same kind (rendered and detected like the test ones: what a user of the tool does); ``"exact"``: all
-    conditions use the models trained on the simulator's exact observations."""
+    conditions use the models trained on the simulator's exact observations.  ``objects_from``: see :func:`_variants`."""
     if train_from not in ("same", "exact"):
         raise ValueError(f"train_from must be 'same' or 'exact', got {train_from!r}")
     out = Path(out)
+    if objects_from is not None:
+        objects_from = Path(objects_from)
+        if not objects_from.is_dir():
+            raise ValueError(f"objects_from: {objects_from} is not a folder of detected packages")
+        if objects_from.resolve() == (out / "detected").resolve():
+            raise ValueError(f"objects_from: {objects_from} is this run's own detected folder; choose another --out")
     video_root, det_root, bare_root = out / "video", out / "detected", out / "bare"
     canon = range(1, tt.CANONICAL_REPETITIONS + 1)
     bad = [r for r in reps if r in canon]
@@ -113,7 +138,7 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
                 for rep in canon:
                     if train_from == "same":
                         d = _simulated(seed, person, task, rep, video_root, video=True)
-                        kinds = _variants(video_root, det_root, bare_root, d)
+                        kinds = _variants(video_root, det_root, bare_root, d, objects_from)
                         bar.advance()
                     else:
                         d = _simulated(seed, person, task, rep, out / "train", video=False)
@@ -125,7 +150,7 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
             for task in tasks:
                 for rep in reps:
                     d = _simulated(seed, person, task, rep, video_root, video=True)
-                    kinds = _variants(video_root, det_root, bare_root, d)
+                    kinds = _variants(video_root, det_root, bare_root, d, objects_from)
                     ann = read_annotations(video_root / "annotations" / f"{d.name}.json", kinds["exact"].meta.frame_count)
                     for cond, pkg in kinds.items():
                         for cam in pkg.meta.camera_ids:
@@ -157,11 +182,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", nargs="+", default=list(tt.TASKS))
     ap.add_argument("--train-from", choices=("same", "exact"), default="same",
                     help="same: train each condition on detected training sequences of its kind; exact: on the simulator's observations")
+    ap.add_argument("--objects-from", type=Path, default=None,
+                    help="an earlier run's DIR/detected: packages detected there keep those objects and only the hand is detected again")
     a = ap.parse_args(argv)
     unknown = sorted(set(a.persons) - set(tuple(tt.PERSONS))) + sorted(set(a.tasks) - set(tt.TASKS))
     if unknown:
         ap.error(f"unknown person(s)/task(s): {', '.join(unknown)} (persons: {', '.join(tuple(tt.PERSONS))}; tasks: {', '.join(tt.TASKS)})")
-    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks), a.train_from)
+    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks), a.train_from, a.objects_from)
     print(format_table(res))
     return 0
 
