@@ -495,3 +495,16 @@ def test_a_blob_cut_by_the_tracking_region_is_seen_whole():
         assert obs[19].measured and abs(obs[19].xy[0] - 98.0) < 3.0
         far = [float(np.linalg.norm(h[0] - (226.0, 149.0))) < 6.0 for t in range(20, n) for h in tracker.candidate_log.get(t, [])]
         assert any(far) == redo
+
+
+def test_video_recognition_can_keep_earlier_objects_and_detect_only_the_hand(tabletop_small_video, tmp_path):
+    """``--objects-from``: the uploaded copy carries an earlier run's objects.csv, so only the hand is detected again."""
+    from core.formats import load_package
+    from core.vision.video_recognition import _without_observations
+
+    _, packages = tabletop_small_video
+    pkg_dir = packages[0]
+    bare = load_package(_without_observations(pkg_dir, tmp_path / "bare", objects_csv=pkg_dir / "objects.csv"))
+    assert bare.hand is None
+    assert bare.objects is not None and len(bare.objects) == len(load_package(pkg_dir).objects)
+    assert load_package(_without_observations(pkg_dir, tmp_path / "bare2")).objects is None
