@@ -176,6 +176,31 @@ def test_exit_rule_stamps_at_the_hands_exit(model, samples):
         model.recognize(pkg, "cam2", detection="sometime")
 
 
+def test_mean_rule_stamps_the_expected_end_of_the_peak_run(model, samples):
+    """detection="mean": the stamp is the Pend-weighted mean frame of a run of frames above the threshold."""
+    pkg, _ = samples[0]
+    traces = list(model.run(pkg, "cam2", detection="mean", seed=0))
+    thr = model.default_params()["threshold"]
+    events = [ev for tr in traces for ev in tr.events if ev.layer == "primitive"]
+    assert events
+    with_variants = {reported_symbol(n) for names in model.object_primitives_.values() for n in names if n != reported_symbol(n)}
+    checked = 0
+    for ev in events:
+        if f"{ev.label}/{ev.object}" in with_variants:
+            continue  # the trace shows the best variant's Pend, the rule follows each variant's own run
+        keys = [k for k in traces[ev.frame].pend if k.endswith("/" + ev.label) and k.split("-")[0] == ev.object]
+        runs = []
+        for key in keys:
+            pend = np.array([tr.pend.get(key, 0.0) for tr in traces])
+            above = np.flatnonzero(pend > thr)
+            for run in np.split(above, np.flatnonzero(np.diff(above) > 1) + 1):
+                if run.size:
+                    runs.append(int(round(float((pend[run] * run).sum() / pend[run].sum()))))
+        assert ev.frame in runs, (ev, runs)
+        checked += 1
+    assert checked
+
+
 def test_top_down_start_prior_allows_only_predicted_primitives(model):
     """Li et al. Fig. 1a: an object none of whose primitives the task layer predicts starts only the filler model."""
     for typ in model.object_primitives_:

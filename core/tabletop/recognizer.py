@@ -126,7 +126,7 @@ class TrainParams:
 
 
 #: when a primitive's detection is stamped (see TabletopRecognizer._calibrate_detection)
-DETECTION_RULES = ("first", "peak", "last", "exit")
+DETECTION_RULES = ("first", "peak", "last", "exit", "mean")
 #: the training view replayed as if seen by views that scale (d, v) like the ends of Li et al.'s theta range
 CALIBRATION_STRETCH = (0.85, 1.0, 1.15)
 
@@ -527,10 +527,12 @@ class TabletopRecognizer(Recognizer):
     def _calibrate_detection(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> dict[str, str]:
         """Per primitive, the detection rule with the lowest PER on the training view.
 
-        "first" crossing, segment "peak", "last" frame of the peak's run, or
+        "first" crossing, segment "peak", "last" frame of the peak's run,
         "exit": the primitive is detected as by "peak", but its time stamp is
         the hand's last frame inside the vicinity plus the median offset of
-        the training labels to it.  A short model (a put) completes as soon
+        the training labels to it, or "mean": the Pend-weighted mean frame of
+        the peak's run (Pend read as the posterior that the primitive ends
+        there: its expected end, steadier than the peak on a long plateau).  A short model (a put) completes as soon
         as it starts and its Pend keeps rising while the hand withdraws: its
         first crossing is the better time stamp; a long one (a pour) crosses
         early while its particles race ahead, and the hand hovers above the
@@ -808,6 +810,7 @@ class TabletopRecognizer(Recognizer):
         fired: dict[int, set[str]] = {}
         peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
         peak_runs: dict[int, dict[str, tuple[float, int, int]]] = {}  # thread -> model -> (best Pend, its frame, end of its run)
+        mean_runs: dict[int, dict[str, tuple[int, float, float, float]]] = {}  # thread -> model -> open run: (last frame, sum Pend, sum Pend*t, max Pend)
         prior_seen: dict[int, int] = {}  # thread -> how many detections its current start prior has seen
         exit_rule: dict[int, set[str]] = {}  # thread -> primitives of the open segment stamped at the hand's exit
         pending: dict[int, list[Event]] = {}  # frame at which they become final -> events
@@ -876,6 +879,7 @@ class TabletopRecognizer(Recognizer):
                     fired[i] = set()
                     peaks[i] = {}
                     peak_runs[i] = {}
+                    mean_runs[i] = {}
                     exit_rule[i] = set()
                 elif p["top_down"] and prior_seen.get(i) != len(detected):
                     # the task layer's prediction moved on during this segment: later restarts follow it
@@ -905,6 +909,14 @@ class TabletopRecognizer(Recognizer):
                             peaks[i][rep] = (v0, run_end if rule == "last" else f0)
                             if rule == "exit":
                                 exit_rule[i].add(rep)
+                        elif rule == "mean" and pend[k] > fp.threshold:
+                            last_t, sw, swt, vmax = mean_runs[i].get(name, (-2, 0.0, 0.0, 0.0))
+                            if last_t != t - 1:
+                                sw, swt, vmax = 0.0, 0.0, 0.0  # a new run of frames above the threshold
+                            sw, swt, vmax = sw + float(pend[k]), swt + float(pend[k]) * t, max(vmax, float(pend[k]))
+                            mean_runs[i][name] = (t, sw, swt, vmax)  # per model: a primitive's variants run apart
+                            if vmax >= peaks[i].get(rep, (0.0, -1))[0]:
+                                peaks[i][rep] = (vmax, int(round(swt / sw)))  # the run holding the peak: its expected end frame
                         elif pend[k] > best_v and rep not in fired[i] and fits(rep, i, t):
                             best_k, best_v = k, float(pend[k])
                     if best_k >= 0 and (max_per_segment <= 0 or len(fired[i]) < max_per_segment):
