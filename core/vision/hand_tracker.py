@@ -1355,6 +1355,9 @@ def smooth_hand_track(candidate_log: dict[int, list[tuple]], frame_count: int,
     hands hidden beyond the end of the path's arm at a length the arm had
     (:func:`hidden_hand_hypotheses`; the path is found once without them to
     know the arm and its usual length, then again with them).  With
+    ``separate_blob_cost`` (off by default: round 5 found no gain) the second
+    path also charges hypotheses where a still blob was seen beside the first
+    path's hand (:func:`separate_blob_marks`: the other, resting hand).  With
     ``predict_hidden_hands`` (round 2's rule), where the chosen arm suddenly
     ends short of where its hand was, the hand is predicted along the arm
     after the path (:func:`extend_hidden_hands`).
