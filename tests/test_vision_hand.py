@@ -8,7 +8,6 @@ import pytest
 
 from core.vision.hand_tracker import (HandTracker, HandTrackerConfig, TrackStatus, arm_geometry, extend_hidden_hands,
                                      hidden_hand_hypotheses, hidden_stub_hypotheses, joined_hands, locate_hand,
-                                     separate_blob_marks,
                                      scene_sample_frames, smooth_hand_track, track_hand)
 from core.vision.skin import AdaptiveSkinModel, StaticSceneModel, clean_mask, find_blobs, median_scene, to_chroma
 
@@ -509,29 +508,3 @@ def test_video_recognition_can_keep_earlier_objects_and_detect_only_the_hand(tab
     assert bare.hand is None
     assert bare.objects is not None and len(bare.objects) == len(load_package(pkg_dir).objects)
     assert load_package(_without_observations(pkg_dir, tmp_path / "bare2")).objects is None
-
-
-def test_the_joint_path_does_not_take_the_resting_other_hand_while_the_hand_is_hidden():
-    """Round 5: a still compact blob seen beside the moving hand (the other hand) is not the hand once it hides."""
-    n = 70
-    hand = np.stack([60 + 3.5 * np.arange(n), np.full(n, 120.0)], axis=1)  # the working hand moves right
-    root = np.array([60.0, 60.0])
-    other = np.array([135.0, 165.0])  # the resting hand, 45+ px from the working hand's path
-    log = {}
-    for t in range(n):
-        hyps = [(other, None, 60, 0.0)]  # nothing moves while the working hand hides ...
-        if not 20 <= t < 45:  # ... behind something for 25 frames; seen, it moves and the resting hand does not
-            hyps = [(hand[t], root, 300, 0.0), (root, hand[t], 300, 3.0), (other, None, 60, 3.0)]
-        log[t] = hyps
-    frames_hyps = [log[t] for t in range(n)]
-    on = HandTrackerConfig(separate_blob_cost=12.0)
-    states = [1 if len(h) == 3 else 0 for h in frames_hyps]  # a first path on the working hand where it is seen
-    marks = separate_blob_marks(frames_hyps, states, on)
-    assert all(m[-1] for m in marks[5:60])  # the resting hand is marked, also while the working hand hides ...
-    assert not any(m[0] for m in marks if len(m) == 3)  # ... the working hand never
-    off = smooth_hand_track(log, n, HandTrackerConfig(separate_blob_cost=0.0))
-    near_other = lambda path: np.sum(np.linalg.norm(path[20:45] - other, axis=1) < 6)
-    assert near_other(off) > 15  # without the rule the path sits on the resting hand through the hidden stretch
-    path = smooth_hand_track(log, n, on)
-    assert near_other(path) == 0 and np.isnan(path[22:43]).all()  # with it: lost (too long to interpolate)
-    assert np.abs(path[:20] - hand[:20]).max() < 1e-6 and np.abs(path[45:] - hand[45:]).max() < 1e-6

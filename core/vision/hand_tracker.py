@@ -164,12 +164,6 @@ class HandTrackerConfig:
     hidden_state_arm_cost_share: float = 0.25  # ... plus this share of the visible arm's own (motion) cost
     hidden_stubs: bool = True  # ... and beyond a compact stub where the arm's root was (hidden_stub_hypotheses) ...
     hidden_stub_root_ratio: float = 0.5  # ... at most this fraction as far from that root as from that arm's hand
-    separate_blob_cost: float = 0.0  # joint path: per frame on a still blob seen beside the path's hand (the other, resting hand; separate_blob_marks); 0: off (round 5: 12 did not help recognition) ...
-    separate_blob_px: float = 20.0  # ... one this far from the path's hand and root ...
-    separate_still_px: float = 3.0  # ... that stays within this of itself in the frames before and after ...
-    separate_mark_px: float = 6.0  # ... marks the hypotheses this close to where it was ...
-    separate_memory: int = 60  # ... this many frames before and after it was seen (4 s)
-    separate_compact_only: bool = True  # ... only compact blobs (a resting hand without its forearm in view), not arm ends
     coast_log_full_frame: bool = True  # while coasting, the joint path gets the hypotheses of the whole frame (a fast hand leaves the tracking region)
     backfill_frames: int = 150  # frames kept while searching, for the backward pass
     backfill_delay: int = 30  # frames after an acquisition before the backward pass runs
@@ -1189,90 +1183,6 @@ def hidden_stub_hypotheses(frames_hyps: list, states: list[int], cfg: HandTracke
     return out
 
 
-def separate_blob_marks(frames_hyps: list, states: list[int], cfg: HandTrackerConfig) -> list[np.ndarray]:
-    """Per frame, which hypotheses lie where a still blob was seen beside the path's hand (the other hand).
-
-    Li et al. II-A track one hand; the other one often rests in view.  When
-    the tracked hand goes wholly behind leaves or an object, the joint path's
-    cheapest hypothesis is that resting hand (a switch costs at most
-    ``smooth_switch_cost``, staying on it nothing), and it keeps it for the
-    whole hidden stretch.  But a blob seen *at the same time as* the path's
-    hand, more than ``separate_blob_px`` from its hand and root, is another
-    thing, not the hand: where such a blob stays within ``separate_still_px``
-    of itself in the frames before and after (still: a resting hand, a skin-
-    coloured object, not the moving hand the path may have missed) while the
-    path's hand moves by more than twice that between those frames (the path
-    is then on the working hand, not on a resting piece of skin), every
-    hypothesis within ``separate_mark_px`` of where it was, up to
-    ``separate_memory`` frames before or after, is marked; the joint path
-    charges it ``separate_blob_cost`` per frame (more than ``smooth_none_cost``,
-    so a hidden hand is reported as lost -- and short gaps are interpolated --
-    rather than on the other hand).  ``states`` is a path over
-    ``frames_hyps`` (0: no hand, k: hypothesis k-1) found without the marks.
-    """
-    n = len(frames_hyps)
-    marks = [np.zeros(len(h), bool) for h in frames_hyps]
-    if n < 3:
-        return marks
-    far2 = cfg.separate_blob_px ** 2
-    # per frame: the positions of hypotheses far from the path's hand and root (seen beside it)
-    beside: list[np.ndarray] = []
-    for t, k in enumerate(states):
-        hyps = frames_hyps[t]
-        if k <= 0 or len(hyps) < 2:
-            beside.append(np.zeros((0, 2)))
-            continue
-        q = np.array([c[0] for c in hyps], float).reshape(-1, 2)
-        hand, root = q[k - 1], hyps[k - 1][1]
-        far = ((q - hand) ** 2).sum(axis=1) > far2
-        if cfg.separate_compact_only:
-            far &= np.array([c[1] is None for c in hyps], bool)
-        if root is not None:
-            far &= ((q - np.asarray(root, float)) ** 2).sum(axis=1) > far2
-        beside.append(q[far])
-    still2 = cfg.separate_still_px ** 2
-    path_hand = np.full((n, 2), np.nan)
-    for t, k in enumerate(states):
-        if k > 0:
-            path_hand[t] = frames_hyps[t][k - 1][0]
-    seeds: list[tuple[int, np.ndarray]] = []
-    for t in range(1, n - 1):
-        q = beside[t]
-        if not len(q) or not len(beside[t - 1]) or not len(beside[t + 1]):
-            continue
-        # only beside a moving path: then the path is on the working hand, not on a resting one beside it
-        if not np.sum((path_hand[t + 1] - path_hand[t - 1]) ** 2) > 4 * still2:
-            continue
-        near_prev = (((q[:, None, :] - beside[t - 1][None]) ** 2).sum(axis=2) <= still2).any(axis=1)
-        near_next = (((q[:, None, :] - beside[t + 1][None]) ** 2).sum(axis=2) <= still2).any(axis=1)
-        for x in q[near_prev & near_next]:
-            seeds.append((t, x))
-    if not seeds:
-        return marks
-    # one place per still blob (a coarse grid of separate_mark_px cells), with the frames it was seen in
-    places: dict[tuple[int, int], list] = {}
-    for t, x in seeds:
-        key = (int(x[0] // cfg.separate_mark_px), int(x[1] // cfg.separate_mark_px))
-        if key in places:
-            pl = places[key]
-            pl[0] = min(pl[0], t)
-            pl[1] = max(pl[1], t)
-        else:
-            places[key] = [t, t, x]
-    mark2 = cfg.separate_mark_px ** 2
-    for first, last, x in places.values():
-        for t in range(max(0, first - cfg.separate_memory), min(n, last + cfg.separate_memory + 1)):
-            hyps = frames_hyps[t]
-            if not hyps:
-                continue
-            q = np.array([c[0] for c in hyps], float).reshape(-1, 2)
-            near = ((q - x) ** 2).sum(axis=1) <= mark2
-            if cfg.separate_compact_only:
-                near &= np.array([c[1] is None for c in hyps], bool)
-            marks[t] |= near
-    return marks
-
-
 def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
                cfg: HandTrackerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The Viterbi path of :func:`smooth_hand_track` before hidden hands and gaps are filled.
@@ -1282,14 +1192,6 @@ def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
     """
     frames_hyps = [candidate_log.get(t, []) for t in range(frame_count)]
     states = _viterbi_hands(frames_hyps, cfg)
-    rerun = False
-    if cfg.separate_blob_cost > 0:
-        # the other hand: found from this first path, charged in the second one (together with the hidden hands)
-        marks = separate_blob_marks(frames_hyps, states, cfg)
-        if any(m.any() for m in marks):
-            frames_hyps = [[c[:3] + ((c[3] if len(c) > 3 else 0.0) + cfg.separate_blob_cost * bool(m[j]),) + tuple(c[4:])
-                            for j, c in enumerate(h)] for h, m in zip(frames_hyps, marks)]
-            rerun = True
     if cfg.hidden_states:
         # the clip's usual arm length from the path without hidden hands, then the path again with them
         path_arms = [frames_hyps[t][k - 1] for t, k in enumerate(states) if k > 0 and frames_hyps[t][k - 1][1] is not None]
@@ -1306,9 +1208,7 @@ def joint_path(candidate_log: dict[int, list[tuple]], frame_count: int,
                 extra = [e + x for e, x in zip(extra, stub)]
             if any(extra):
                 frames_hyps = [list(h) + e for h, e in zip(frames_hyps, extra)]
-                rerun = True
-    if rerun:
-        states = _viterbi_hands(frames_hyps, cfg)
+                states = _viterbi_hands(frames_hyps, cfg)
     hands = np.full((frame_count, 2), np.nan)
     roots = np.full((frame_count, 2), np.nan)
     areas = np.zeros(frame_count)
