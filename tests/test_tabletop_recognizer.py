@@ -243,3 +243,8 @@ def test_ablation_command_scores_one_setting(tabletop_small, tmp_path):
         run_ablation(data, ["cam9"], ["p1"], {}, {})
     with pytest.raises(FileNotFoundError, match="manifest.json"):
         run_ablation(tmp_path, None, None, {}, {})
+    from core.tabletop.ablation import main
+
+    with pytest.raises(SystemExit) as stop:  # the command line: a one-line error, exit status 2
+        main([str(tmp_path)])
+    assert stop.value.code == 2

@@ -73,7 +73,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--param", action="append", default=[], help="run parameter k=v")
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
-    out = run_ablation(a.data, a.cameras.split(",") if a.cameras else None, a.person, _kv(a.train), _kv(a.param), a.seed)
+    try:
+        out = run_ablation(a.data, a.cameras.split(",") if a.cameras else None, a.person, _kv(a.train), _kv(a.param), a.seed)
+    except (FileNotFoundError, ValueError) as exc:
+        ap.exit(2, f"error: {exc}\n")
     print(json.dumps(out))
 
 
