@@ -384,6 +384,10 @@ class TiedMixtureHMMSet:
            frames of all models (tied).  Floors keep the weights, symbol
            probabilities and variances away from zero; they are applied only
            inside the structural support, so structural zeros stay zero.
+           With ``mixture_prior = tau > 0`` the mixture weights are MAP
+           estimates under a Dirichlet prior centred on the model's pooled
+           weights, ``c_sk ∝ n_sk + tau * cbar_k`` (the smoothing of
+           semi-continuous weights; ``tau`` in pseudo-frames per state).
 
         Empty segments, and segments impossible under the topology (shorter
         than the fewest frames from a start to an end state), are skipped and
@@ -391,6 +395,8 @@ class TiedMixtureHMMSet:
         """
         if not sequences:
             raise ValueError("no models to train: sequences is empty")
+        if not mixture_prior >= 0:
+            raise ValueError(f"mixture_prior must be >= 0 (pseudo-frames), got {mixture_prior}")
         rng = np.random.default_rng(seed)
         names = list(sequences)
         states = {n: int(n_states[n] if isinstance(n_states, Mapping) else n_states) for n in names}

@@ -197,3 +197,5 @@ def test_mixture_prior_pulls_state_weights_towards_the_models_pooled_weights():
     c = strong.models_["up"].mixweights_
     np.testing.assert_allclose(c, np.broadcast_to(c.mean(axis=0), c.shape), atol=1e-3)  # every state the pooled weights
     np.testing.assert_allclose(c.sum(axis=1), 1.0)
+    with pytest.raises(ValueError, match="mixture_prior"):
+        TiedMixtureHMMSet.fit(seqs, mixture_prior=-1.0, **kw)
