@@ -241,7 +241,7 @@ def test_ablation_command_scores_one_setting(tabletop_small, tmp_path):
     assert out["per"] == pytest.approx(round(100.0 * (out["S"] + out["I"] + out["D"]) / out["truth"], 1))
     with pytest.raises(ValueError, match="--cameras: cam9"):
         run_ablation(data, ["cam9"], ["p1"], {}, {})
-    with pytest.raises(FileNotFoundError, match="manifest.json"):
+    with pytest.raises(ValueError, match="manifest.json"):
         run_ablation(tmp_path, None, None, {}, {})
     from core.tabletop.ablation import main
 

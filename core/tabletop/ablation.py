@@ -23,22 +23,20 @@ from typing import Any
 
 from ..evaluation import score_primitives
 from ..formats import load_package, read_annotations
-from .diagnose import TRAIN_CAMERA, _kv
+from .diagnose import _kv
+from .experiment import TRAIN_CAMERA, _load_manifest
 from .recognizer import TabletopRecognizer
 
 
 def run_ablation(data: Path, cameras: list[str] | None, persons: list[str] | None, train_params: dict[str, Any],
                  run_params: dict[str, Any], seed: int = 1) -> dict[str, Any]:
-    manifest = data / "manifest.json"
-    if not manifest.is_file():
-        raise FileNotFoundError(f"{manifest}: not a simulated tabletop dataset (no manifest.json)")
-    entries = json.loads(manifest.read_text())["sequences"]
+    entries = _load_manifest(data)["sequences"]
     groups: dict[str, list[dict]] = {}
     for e in entries:
         if persons is None or e["person"] in persons:
             groups.setdefault(e["person"], []).append(e)
     if not groups:
-        raise ValueError(f"{manifest}: no sequences of person(s) {persons}")
+        raise ValueError(f"{data / 'manifest.json'}: no sequences of person(s) {persons}")
     pairs = []
     for person, members in sorted(groups.items()):
         pkgs = {e["id"]: load_package(data / e["id"], check_videos=False) for e in members}
@@ -75,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     try:
         out = run_ablation(a.data, a.cameras.split(",") if a.cameras else None, a.person, _kv(a.train), _kv(a.param), a.seed)
-    except (FileNotFoundError, ValueError) as exc:
+    except ValueError as exc:
         ap.exit(2, f"error: {exc}\n")
     print(json.dumps(out))
 

@@ -26,9 +26,8 @@ import numpy as np
 from ..evaluation import match_primitives, primitive_name
 from ..formats import Result, load_package, read_annotations
 from .features import package_threads, segment_start_kind, segment_thread
+from .experiment import TRAIN_CAMERA, _load_manifest
 from .recognizer import TabletopRecognizer
-
-TRAIN_CAMERA = "cam2"
 
 
 def _kv(items: list[str]) -> dict[str, Any]:
@@ -53,7 +52,7 @@ def _segment_at(segs: list[tuple[int, int]], frame: int, tol: int) -> tuple[int,
 
 def diagnose(data: Path, persons: list[str] | None, cameras: list[str] | None, run_params: dict[str, Any], train_params: dict[str, Any],
              seed: int = 1, verbose: bool = True) -> dict[str, Any]:
-    man = json.loads((data / "manifest.json").read_text())
+    man = _load_manifest(data)
     entries = [e for e in man["sequences"] if persons is None or e["person"] in persons]
     by_person: dict[str, list[dict]] = defaultdict(list)
     for e in entries:

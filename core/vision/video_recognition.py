@@ -40,10 +40,10 @@ from ..evaluation import score_primitives
 from ..formats import load_package, read_annotations, write_annotations, write_package
 from ..progress import Progress
 from ..sim import tabletop as tt
+from ..tabletop.experiment import TRAIN_CAMERA
 from ..tabletop.recognizer import TabletopRecognizer
 from .pipeline import detect_package
 
-TRAIN_CAMERA = "cam2"
 CONDITIONS = ("exact", "video hand", "video hand + objects")
 
 
