@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from core.formats import load_package, read_annotations
+from core.retime import retime_annotations
 from core.recognizer import TabletopTrace, load_model
 from core.tabletop.recognizer import BACKGROUND, TabletopRecognizer, reported_symbol, split_symbol
 
@@ -248,3 +249,27 @@ def test_ablation_command_scores_one_setting(tabletop_small, tmp_path):
     with pytest.raises(SystemExit) as stop:  # the command line: a one-line error, exit status 2
         main([str(tmp_path)])
     assert stop.value.code == 2
+
+
+def test_a_package_at_another_frame_rate_is_resampled_to_the_models(model, samples, tmp_path):
+    """A 30 fps recording read by a 15 fps model: resampled to 15 fps, detections stamped in its own frames."""
+    from core.retime import retime_package
+
+    pkg, ann = samples[0]
+    assert model.fps_ == pkg.meta.fps == 15.0
+    fast = retime_package(pkg, 30.0)
+    native = model.recognize(pkg, "cam1", seed=3)
+    traces = list(model.run(fast, "cam1", seed=3))
+    assert [t.frame for t in traces] == [min(2 * k, fast.meta.frame_count - 1) for k in range(pkg.meta.frame_count)]
+    got = [e for t in traces for e in t.events]
+    assert [(e.label, e.object, e.frame) for e in got if e.layer == "primitive"] == \
+        [(e.label, e.object, 2 * e.frame) for e in native.events if e.layer == "primitive"]
+    task = [e for e in got if e.layer == "task"]
+    assert len(task) == 1 and task[0].end_frame == fast.meta.frame_count - 1
+    # the rate is part of the saved model; training packages of mixed rates are brought to the most common one
+    path = tmp_path / "m.json"
+    model.save(path)
+    assert load_model(path).fps_ == 15.0
+    mixed = TabletopRecognizer.fit([(fast, retime_annotations(ann, 15.0, 30.0, pkg.meta.frame_count))] + samples[1:3], camera="cam2", seed=0,
+                                   calibrate_detection=False, n_iter=3)
+    assert mixed.fps_ == 15.0

@@ -39,6 +39,7 @@ import numpy as np
 from ..formats import Annotations, Event, SequencePackage
 from ..hmm import TiedMixtureHMMSet
 from ..recognizer import Recognizer, TabletopTrace, VicinityEllipse
+from ..retime import retime_annotations, retime_package, same_rate, to_source_frame
 from .features import GAMMA_BINS, ThreadFeatures, package_threads, segment_start_kind, segment_thread
 from .spotting import FilterParams, ParticleFilter, SpotterTables
 from .tasks import TaskLayer
@@ -441,6 +442,7 @@ class TabletopRecognizer(Recognizer):
         self.fit_floor_: dict[str, float] = {}  # model -> floor of the per-frame log-likelihood (learn_fit_floors)
         self.fit_window_: dict[str, int] = {}  # model -> frames of the window checked (median training length)
         self.vertical_floor_: dict[str, float] = {}
+        self.fps_: Optional[float] = None  # the training packages' frame rate (None: a model saved before it was recorded)
         for t, names in self.object_primitives_.items():
             for n in names:
                 if n not in hmms.models_:
@@ -472,6 +474,11 @@ class TabletopRecognizer(Recognizer):
                 raise ValueError(f"package {pkg.id!r} has no hand observations (hand2d.csv); run detection first")
         if not any(ann.layer("primitive") for _, ann in samples):
             raise ValueError("the annotations hold no primitive labels to train on")
+        # the features are per frame: every training package at one rate, the most common one
+        rates = [float(pkg.meta.fps) for pkg, _ in samples]
+        fps = max(rates, key=lambda r: (sum(same_rate(r, q) for q in rates), -rates.index(r)))
+        samples = [(pkg, ann) if same_rate(float(pkg.meta.fps), fps) else
+                   (retime_package(pkg, fps), retime_annotations(ann, float(pkg.meta.fps), fps, pkg.meta.frame_count)) for pkg, ann in samples]
         radius_rules = learn_radius_rules(samples, camera, tp) if tp.radius_rule == "learn" else {}
         axis_scale, vertical_floor = learn_vicinity_scale(samples, camera, tp, radius_rules) if tp.adapt_vicinity else ({}, {})
         data = extract_training_data(samples, camera, tp, axis_scale, vertical_floor, radius_rules)
@@ -515,6 +522,7 @@ class TabletopRecognizer(Recognizer):
             "em_log_likelihood": report.log_likelihood[-1] if report.log_likelihood else None,
         }
         rec = cls(hmms, object_primitives, camera, tp, tasks, background, info, axis_scale, start_prior)
+        rec.fps_ = fps
         rec.vertical_floor_ = dict(vertical_floor)
         rec.radius_rules_ = dict(radius_rules)
         rec.fit_floor_, rec.fit_window_ = learn_fit_floors(hmms, data.primitives, tp.fit_floor_quantile)
@@ -628,6 +636,7 @@ class TabletopRecognizer(Recognizer):
             "fit_floor": self.fit_floor_,
             "radius_rules": self.radius_rules_,
             "fit_window": self.fit_window_,
+            "fps": self.fps_,
             "info": self.info_,
         }
 
@@ -654,6 +663,10 @@ class TabletopRecognizer(Recognizer):
         rec.radius_rules_ = {str(k): str(v) for k, v in dict(data.get("radius_rules") or {}).items()}
         rec.fit_floor_ = {str(k): float(v) for k, v in dict(data.get("fit_floor") or {}).items()}
         rec.fit_window_ = {str(k): int(v) for k, v in dict(data.get("fit_window") or {}).items()}
+        fps = data.get("fps")
+        if fps is not None and not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"tabletop model field 'fps' must be a positive number, got {fps!r}")
+        rec.fps_ = None if fps is None else float(fps)
         return rec
 
     def threads(self, package: SequencePackage, camera: str):
@@ -765,9 +778,32 @@ class TabletopRecognizer(Recognizer):
         return float((own_bg + k * pooled) / (own_bg + primitive_count + k))
 
     def run(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:
-        """Recognise one camera of a package frame by frame (Li et al. II, Fig. 1a)."""
+        """Recognise one camera of a package frame by frame (Li et al. II, Fig. 1a).
+
+        A package recorded at another frame rate than the training packages is
+        resampled to the model's rate first (:mod:`core.retime`); the traces
+        and events then carry the package's own frame numbers (at a lower
+        package rate a frame may appear in two traces, at a higher one some
+        frames have none).
+        """
         if package.scenario != self.scenario:
             raise ValueError(f"package {package.id!r} is a {package.scenario} sequence; this is a tabletop model")
+        src_fps = float(package.meta.fps)
+        if self.fps_ is None or same_rate(src_fps, self.fps_):
+            yield from self._run_at_model_rate(package, camera, **params)
+            return
+        T = package.meta.frame_count
+
+        def back(f: Optional[int]) -> Optional[int]:
+            return None if f is None else to_source_frame(int(f), src_fps, self.fps_, T)
+
+        for tr in self._run_at_model_rate(retime_package(package, self.fps_), camera, **params):
+            tr.frame = back(tr.frame)
+            tr.events = [ev.model_copy(update={"frame": back(ev.frame), "start_frame": back(ev.start_frame), "end_frame": back(ev.end_frame)})
+                         for ev in tr.events]
+            yield tr
+
+    def _run_at_model_rate(self, package: SequencePackage, camera: Optional[str] = None, **params: Any) -> Iterator[TabletopTrace]:
         fp, p = self._run_params(params)
         if camera is None:
             camera = self.camera_ if self.camera_ in package.meta.camera_ids else (package.meta.camera_ids[0] if package.meta.camera_ids else None)
