@@ -134,6 +134,11 @@ class LimbFitConfig:
     typical_frames: int = 60
     redetect_every: int = 4  # frames between two re-detections (each looks at the whole images)
     redetect_margin: float = 0.03  # separation a re-detection must gain over the winner to replace it
+    # ... plus this much per metre its joints move away from the winner's: a detection elsewhere, or the same
+    # limb turned end for end (the hand hidden, the forearm alone looks alike both ways), must explain the
+    # images clearly better than the continuing track (a motion prior on the jump)
+    redetect_jump_margin: float = 0.5
+    redetect_below: float = 0.7  # a winner separating below this (a start's bound) for lost_frames is re-detected too
     hand_search_deg: tuple[float, ...] = (30.0, 60.0, 90.0)  # hand-direction candidates tried every frame
     hand_search_margin: float = 0.02  # region-separation gain a candidate needs to replace the fit
     axial_search_m: tuple[float, ...] = (-0.04, 0.0, 0.04)  # chain shifts along the forearm tried with the prediction
@@ -142,6 +147,8 @@ class LimbFitConfig:
     init_search_frames: int = 300  # the coarse initialisation is tried on frames 0, step, 2 step, ... below this
     init_search_step: int = 5
     init_min_score: float = 0.7  # region separation the chosen candidate's fit needs to start the track
+    init_good_score: float = 0.85  # a start separating below this: later frames are searched for a better one ...
+    init_patience_frames: int = 60  # ... this many frames beyond it at most
     init_length_sigma_m: float = 0.006  # soft length constraint while fitting the initial variants
     # the forearm length keeps being measured while tracking: a sleeve hides the elbow in some poses
     # only, so a frame's measure is mostly a lower bound and the model takes an upper quantile
@@ -149,6 +156,7 @@ class LimbFitConfig:
     length_every: int = 3
     length_quantile: float = 75.0
     length_min_samples: int = 8
+    length_view_rule: str = "max"  # a frame's measure from its views' ("max": the tightest lower bound; "median")
     # other skin (the head and neck, the other forearm): learnt from the sequence as 3D spheres where
     # skin-coloured blobs the tracked limb does not explain keep triangulating; inside their images the
     # limb probability is no evidence (a hand at the face must not let the forearm slide onto it)
@@ -1030,6 +1038,7 @@ class LimbTracker:
         self.hyps = [_Hypothesis(p.copy(), np.zeros((3, 3))), _Hypothesis(p.copy(), np.zeros((3, 3)))]
         self.winner = 0
         self.low_frames = 0
+        self.weak_frames = 0
         self.redetections = 0
         self.last_score = 0.0
         self.frame_index = 0
@@ -1078,12 +1087,16 @@ class LimbTracker:
         typical = float(np.median(self.recent_scores)) if len(self.recent_scores) >= 10 else None
         low = win.score < cfg.lost_score or (typical is not None and win.score < cfg.lost_ratio * typical)
         self.low_frames = self.low_frames + 1 if low else 0
+        weak = cfg.redetect_below > 0 and win.score < cfg.redetect_below
+        self.weak_frames = self.weak_frames + 1 if weak else 0
         if not low:
             self.recent_scores.append(win.score)
-        if self.low_frames >= cfg.lost_frames and self.frame_index - self.last_redetection >= cfg.redetect_every:
+        if max(self.low_frames, self.weak_frames) >= cfg.lost_frames and self.frame_index - self.last_redetection >= cfg.redetect_every:
             self.last_redetection = self.frame_index
             found = self._redetect(frames)
-            if found is not None and found[1] >= cfg.init_min_score and found[1] > win.score + cfg.redetect_margin:
+            jump = float(np.max(np.linalg.norm(found[0] - win.pose, axis=1))) if found is not None else 0.0
+            if (found is not None and found[1] >= cfg.init_min_score
+                    and found[1] > win.score + cfg.redetect_margin + cfg.redetect_jump_margin * jump):
                 # both hypotheses restart on the detection: the old ones sit on something else (the head,
                 # the other arm), where a bigger skin area could win the energy comparison
                 for hyp in self.hyps:
@@ -1091,6 +1104,7 @@ class LimbTracker:
                 win = self.hyps[self.winner]
                 self.redetections += 1
             self.low_frames = 0
+            self.weak_frames = 0
         for k, hyp in enumerate(self.hyps):
             if k == self.winner:
                 hyp.behind = 0
@@ -1267,7 +1281,13 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
         if px_per_m < 20.0:  # the forearm points at the camera: its length is not seen in this view
             continue
         out.append(float(np.linalg.norm(W - E)) + float(off[0]) / px_per_m)
-    return float(np.median(out)) if out else None
+    if not out:
+        return None
+    if config.length_view_rule == "max":  # each view's skin end is a lower bound (the sleeve hides some): the longest
+        return float(np.max(out))
+    if config.length_view_rule != "median":
+        raise ValueError(f"LimbFitConfig.length_view_rule must be 'median' or 'max', got {config.length_view_rule!r}")
+    return float(np.median(out))
 
 
 def initial_poses(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: Optional[LimbFitConfig] = None) -> list[np.ndarray]:
@@ -1427,8 +1447,12 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
         evidence = LimbEvidence.learn(frame_source, n_frames, cfg)
     # the coarse initialisation needs a frame where the limb is one clean blob in every view (not merged
     # with the other arm, not behind something): the first such frame starts the track
-    coarse, start = None, 0
+    # a start that separates only fairly (the limb touching other skin, a hybrid of two arms) is kept while
+    # later frames are searched for a clearer one; the frames before the start are tracked backwards
+    coarse, start, best = None, 0, -np.inf
     for f in range(0, min(n_frames, cfg.init_search_frames), cfg.init_search_step):
+        if coarse is not None and f - start > cfg.init_patience_frames:
+            break
         ev = evidence.frame(frame_source(f))
         candidates = initial_poses(ev.prob, cameras, cfg)
         if not candidates:
@@ -1436,8 +1460,10 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
         pose, separation = choose_coarse_pose(ev, cameras, candidates, cfg)
         if separation < cfg.init_min_score:  # the limb is merged with something or hidden here: later
             continue
-        coarse, start = pose, f
-        break
+        if separation > best:
+            coarse, start, best = pose, f, separation
+        if separation >= cfg.init_good_score:
+            break
     if coarse is None:
         raise ValueError(f"no limb-coloured foreground blob triangulates consistently across the views and fits the "
                          f"limb model (separation >= {cfg.init_min_score}) in the first {min(n_frames, cfg.init_search_frames)} "
