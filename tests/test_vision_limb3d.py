@@ -190,3 +190,47 @@ def test_other_skin_is_found_off_the_limb_and_blanked(clip):
     assert any(np.isnan(p).any() for p in blanked.prob)
     assert all(np.all(lo[np.isnan(p)] == 0) for p, lo in zip(blanked.prob, blanked.logodds))
     assert fitter.score(blanked, truth[0]) > before - 0.1
+
+
+def test_re_detection_must_beat_the_track_by_more_the_farther_it_jumps(clip):
+    """The same forearm turned end for end (what a hidden hand allows) needs a clear gain; a nearby detection a small one."""
+    _, truth, _, _, cfg = clip
+    T = truth[0]
+    tip = T[1] + L.TIP_FRACTION * (T[2] - T[1])
+    u = L._unit(T[0] - tip)  # reversed: the elbow where the finger tips were
+    fl, hl = np.linalg.norm(T[1] - T[0]), np.linalg.norm(T[2] - T[1])
+    flipped = np.stack([tip, tip + fl * u, tip + (fl + hl) * u])
+    assert np.max(np.linalg.norm(flipped - T, axis=1)) > 0.3
+    assert not L.redetection_replaces(flipped, 0.80, T, 0.70, cfg)  # +0.10 is not enough for a 30+ cm jump
+    assert L.redetection_replaces(flipped, 0.95, T, 0.40, cfg)  # a track that separates badly is replaced
+    assert L.redetection_replaces(T + 0.01, 0.80, T, 0.70, cfg)  # 1 cm away: the plain margin
+    assert not L.redetection_replaces(T + 0.01, 0.65, T, 0.30, cfg)  # below a start's separation: never
+    from dataclasses import replace
+    assert L.redetection_replaces(flipped, 0.80, T, 0.70, replace(cfg, redetect_jump_margin=0.0))
+
+
+def test_forearm_length_is_measured_where_the_skin_ends(clip):
+    """The measure is where the skin ends at the elbow, whatever the model's length: from models 0, 2 and 4 cm short
+    it agrees within 5 mm; here the sleeve hides about 3 cm of the forearm in every view, so it is a lower bound of
+    the true length; the longest view's measure is at least the median's; an unknown rule is refused."""
+    from dataclasses import replace
+
+    sim, truth, frames, evidence, cfg = clip
+    T = truth[0]
+    true_len = float(np.linalg.norm(T[1] - T[0]))
+    ev = evidence.frame(frames[0])
+    found = {}
+    for rule in ("max", "median"):
+        for short in (0.0, 0.02, 0.04):
+            pose = T.copy()
+            pose[0] = T[1] - (true_len - short) * L._unit(T[1] - T[0])
+            model = L.LimbModel(true_len - short, float(np.linalg.norm(T[2] - T[1])))
+            found[rule, short] = L.measure_forearm_length(ev, sim.cameras, model, pose, replace(cfg, length_view_rule=rule))
+    assert all(v is not None for v in found.values())
+    for rule in ("max", "median"):
+        values = [found[rule, s] for s in (0.0, 0.02, 0.04)]
+        assert max(values) - min(values) < 0.005
+        assert max(values) < true_len + 0.005
+    assert all(found["max", s] >= found["median", s] for s in (0.0, 0.02, 0.04))
+    with pytest.raises(ValueError, match="length_view_rule"):
+        L.measure_forearm_length(ev, sim.cameras, model, pose, replace(cfg, length_view_rule="mean"))

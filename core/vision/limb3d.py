@@ -1021,6 +1021,23 @@ def limb_roi(cameras: Sequence[Camera], poses: Sequence[np.ndarray], margin: int
     return out
 
 
+def redetection_replaces(pose: np.ndarray, score: float, track_pose: np.ndarray, track_score: float,
+                         config: LimbFitConfig) -> bool:
+    """Whether a re-detected pose (separation ``score``) replaces the track's winner (``track_score``).
+
+    The detection must separate like a start (``init_min_score``) and beat the
+    track by ``redetect_margin`` plus ``redetect_jump_margin`` per metre of its
+    largest joint displacement from the track: a prior against jumps, so that
+    a single frame's detection does not override the track's history on a
+    small gain -- above all the same forearm turned end for end while its hand
+    is hidden (behind the engine: the forearm alone looks alike both ways),
+    a jump of about twice the forearm length.
+    """
+    jump = float(np.max(np.linalg.norm(np.asarray(pose) - np.asarray(track_pose), axis=1)))
+    need = track_score + config.redetect_margin + config.redetect_jump_margin * jump
+    return bool(score >= config.init_min_score and score > need)
+
+
 @dataclass
 class LimbTracker:
     """Two-hypothesis tracking of the limb with a winner-takes-all choice per frame (Hahn et al. 2)."""
@@ -1094,9 +1111,7 @@ class LimbTracker:
         if max(self.low_frames, self.weak_frames) >= cfg.lost_frames and self.frame_index - self.last_redetection >= cfg.redetect_every:
             self.last_redetection = self.frame_index
             found = self._redetect(frames)
-            jump = float(np.max(np.linalg.norm(found[0] - win.pose, axis=1))) if found is not None else 0.0
-            if (found is not None and found[1] >= cfg.init_min_score
-                    and found[1] > win.score + cfg.redetect_margin + cfg.redetect_jump_margin * jump):
+            if found is not None and redetection_replaces(found[0], found[1], win.pose, win.score, cfg):
                 # both hypotheses restart on the detection: the old ones sit on something else (the head,
                 # the other arm), where a bigger skin area could win the energy comparison
                 for hyp in self.hyps:
