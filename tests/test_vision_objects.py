@@ -237,3 +237,73 @@ def test_an_object_put_back_elsewhere_keeps_its_id():
     assert {r.object for r in out if r.type == "tea"} == {"tea-1"}
     assert {r.object for r in out if r.camera == "cam2"} == {"cup-1"}
     assert len(out) == len(rows)
+
+
+def test_an_arrival_is_dated_back_through_frames_the_hand_half_covers():
+    """Put back at frame 22; the withdrawing hand half covers the cup at 22-23 and again at 26, between the
+    two discoveries (25, 30) that confirm it.  The hand's soft edge is outside its mask, so those frames
+    match the rest patch less well than the uncovered frame 25 does: the level at rest is the lowest of the
+    frames between the discoveries, and the arrival is dated to the release, not to frame 24."""
+    rec = SiftObjectRecognizer(TEMPLATES)
+    tr = ObjectPresenceTracker("cam1", rec, sift_every=5)
+    n = 36
+    for f in range(n):
+        img, truth = scene({"cup": not (10 <= f < 22), "tea": True}, f)
+        mask = np.zeros((H, W), np.uint8)
+        if f in (22, 23, 26):
+            x, y, w, h = truth["cup"]
+            x0, y0, x1, y1 = int(x - w / 2) - 2, int(y - h / 2) - 2, int(x + w / 2) + 2, int(y - h / 2 + 0.45 * h)
+            cv2.rectangle(img, (x0, y0), (x1, y1 + 3), (120, 150, 205), -1)  # the hand, with a soft edge below its mask
+            cv2.rectangle(mask, (x0, y0), (x1, y1), 255, -1)
+        tr.step(img, mask)
+    cup_frames = sorted({r.frame for r in tr.rows() if r.type == "cup"})
+    assert cup_frames == list(range(10)) + list(range(22, n))
+
+
+def test_an_object_hidden_while_another_is_held_was_not_taken():
+    """One operative hand: the tea can vanishing in place while the milk is held was hidden, not taken;
+    the cup vanishing while nothing is held, or put back elsewhere, was taken."""
+    from core.formats import ObjectRow
+    from core.vision.objects import occlusions_while_holding
+
+    rows = []
+    for f in range(40):
+        if not 5 <= f < 30:  # the milk is held 5-29
+            rows.append(ObjectRow(f, "cam1", "milk-1", "milk", 50.0, 50.0, 10.0, 30.0))
+        if not 12 <= f < 20:  # the tea can is hidden 12-19 behind the poured carton
+            rows.append(ObjectRow(f, "cam1", "tea-1", "tea", 80.0, 52.0, 12.0, 20.0))
+        if not 8 <= f < 25:  # the cup is moved 8-24 while the milk is held: it comes back elsewhere
+            rows.append(ObjectRow(f, "cam1", "cup-1", "cup", 120.0 if f < 8 else 150.0, 60.0, 10.0, 14.0))
+        if not 32 <= f < 36:  # the sugar vanishes while nothing is held
+            rows.append(ObjectRow(f, "cam2", "sugar-1", "sugar", 30.0, 70.0, 14.0, 10.0))
+    out = occlusions_while_holding(rows)
+    frames = {o: sorted({r.frame for r in out if r.object == o}) for o in ("milk-1", "tea-1", "cup-1", "sugar-1")}
+    assert frames["tea-1"] == list(range(40))
+    assert all(r.x == 80.0 for r in out if r.object == "tea-1")
+    assert frames["milk-1"] == list(range(5)) + list(range(30, 40))
+    assert frames["cup-1"] == list(range(8)) + list(range(25, 40))
+    assert frames["sugar-1"] == list(range(32)) + list(range(36, 40))
+
+
+def test_fusion_dates_an_arrival_by_the_first_view_that_sees_it():
+    """The cup is put down at frame 69 of p1 prepare_tea 1 (the simulator's truth); in cam1 and cam3 something
+    still hides it until frame 85 (their rows start late), cam2 and cam4 see it on time: all four views get it
+    from 69.  The views still vote on a take: a single view that loses it early does not end it."""
+    from core.formats import ObjectRow
+    from core.sim import tabletop as tt
+    from core.vision.objects import fuse_camera_views
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=False)
+    t = sim.objects
+    rows = [ObjectRow(int(f), str(c), str(o), str(ty), *map(float, b)) for f, c, o, ty, b in zip(t.frame, t.camera, t.object, t.type, t.xywh)]
+    cup = sorted({r.frame for r in rows if r.camera == "cam2" and r.type == "cup"})
+    gaps = [b for a, b in zip(cup, cup[1:]) if b > a + 1]
+    assert gaps, "the sequence puts the cup down after a take"
+    put = gaps[0]
+    given = [r for r in rows if not (r.type == "cup" and r.camera in ("cam1", "cam3") and put <= r.frame < put + 16)]
+    given = [r for r in given if not (r.type == "cup" and r.camera == "cam4" and put + 30 <= r.frame < put + 40)]
+    fused = fuse_camera_views(_one_box_per_placement(given), sim.cameras)
+    for cam in ("cam1", "cam2", "cam3", "cam4"):
+        got = {r.frame for r in fused if r.camera == cam and r.type == "cup"}
+        truth = {r.frame for r in rows if r.camera == cam and r.type == "cup"}
+        assert got == truth, cam

@@ -114,7 +114,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
     from ..sim import tabletop as tt
     from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, template_image, view_templates
     from .hand_tracker import HandTracker, scene_sample_frames
-    from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views
+    from .objects import ObjectPresenceTracker, camera_recognizer, scene_objects
     from .skin import AdaptiveSkinModel, median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
@@ -139,8 +139,7 @@ def object_accuracy(person: str, task: str, repetition: int, seed: int = 4, fram
             t_objects += time.perf_counter() - t0
         all_rows.extend(presence.rows())
         speed[cam] = n / max(t_objects, 1e-9)
-    if fuse:
-        all_rows = fuse_camera_views(all_rows, sim.cameras)
+    all_rows = scene_objects(all_rows, sim.cameras if fuse else None)  # as the pipeline writes objects.csv
     for cam in sim.cameras:
         rows = [r for r in all_rows if r.camera == cam]
         truth = sim.objects.for_camera(cam)

@@ -31,7 +31,9 @@ placements of one type that agree on the table are one object, fitted to all
 its boxes; single-view look-alikes of the wrong size or off the region where
 the objects stand are dropped; the views vote on when an object stands; and
 an object is added, as its projected box, to the views where it is hidden or
-was missed.
+was missed.  Last (:func:`scene_objects`): one id per physical object, and an
+object that vanished and came back in place while another one was held was
+hidden, not taken (one operative hand, :func:`occlusions_while_holding`).
 
 Output rows follow ``objects.csv`` (formats.md §1): ``x, y`` centre and
 ``w, h`` size in pixels; an object absent from a frame has no row.
@@ -717,15 +719,15 @@ class ObjectPresenceTracker:
         # Date the arrival back through the recent frames in which the patch is the resting object's.  A
         # held object about to be released already stands (nearly) there but moves with the hand by a
         # pixel or so: its NCC with the rest patch is 0.65-0.95 where a resting one's is 0.99 (only
-        # noise differs), so the criterion is the NCC level of this object at rest, measured between
-        # the two frames that confirmed it, less ``still_margin``.
+        # noise differs), so the criterion is the NCC level of this object at rest, less ``still_margin``:
+        # the lowest NCC of the frames between the two discoveries at the same place, where it stood
+        # (where the hand leaves enough of it free), however the scene around it changed meanwhile (a
+        # neighbour taken away changes the box's background).
         level = self.still_ncc
-        past = next((g for f, g, c in self.history if f == first_frame), None)
-        if past is not None and past.shape == grey.shape:
-            sl_past = _box_slices(xywh, past.shape)
-            rest = masked_ncc(past[sl_past].astype(np.float32), inst.patch, inst.valid)
-            if math.isfinite(rest):
-                level = min(level, rest - self.still_margin)
+        resting = [self._rest_ncc(inst, g, c) for f, g, c in self.history if first_frame <= f < self.frame]
+        resting = [v for v in resting if v is not None]
+        if resting:
+            level = min(level, min(resting) - self.still_margin)
         for f, g, c in reversed(self.history):
             if f >= self.frame:
                 continue
@@ -733,17 +735,23 @@ class ObjectPresenceTracker:
                 break
             self.present[f][inst.id] = xywh.copy()
 
-    def _at_rest(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray], level: float) -> bool:
-        """Whether a past frame shows the object exactly as at rest (NCC >= ``level`` on the pixels the hand leaves free)."""
+    def _rest_ncc(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray]) -> Optional[float]:
+        """NCC of a frame's patch at the object's resting box with its rest patch, on the pixels the hand
+        leaves free; None where the hand covers too much of it or the box leaves the frame."""
         cut = self._patch_at_rest_place(inst, grey, cover)
         if cut is None:
-            return False
+            return None
         patch, seen = cut
         valid = inst.valid & seen
         if valid.mean() < 1.0 - self.max_cover:
-            return False
+            return None
         ncc = masked_ncc(patch, inst.patch, valid)
-        return math.isfinite(ncc) and ncc >= level
+        return float(ncc) if math.isfinite(ncc) else None
+
+    def _at_rest(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray], level: float) -> bool:
+        """Whether a past frame shows the object exactly as at rest (NCC >= ``level`` on the pixels the hand leaves free)."""
+        ncc = self._rest_ncc(inst, grey, cover)
+        return ncc is not None and ncc >= level
 
     def rows(self) -> list[ObjectRow]:
         out = []
@@ -847,7 +855,9 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
        with at least two such objects), is a look-alike patch (on the wall,
        beyond the table's edge) and is dropped.
     3. An object seen in several views stands there on the frames at least
-       half of its views have it; its placements take those frames.
+       half of its views have it, and from the first frame a view saw it
+       standing there (an arrival is late in a view where something still
+       hides the object); its placements take those frames.
     4. Every object (seen in two or more views, or in one that passed 2.) is
        added to the views that miss it -- hidden behind another
        object there, or not recognised -- as its projected box on the frames
@@ -913,6 +923,11 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
             for f in q.frames:
                 count[int(f)] = count.get(int(f), 0) + 1
         frames = np.array(sorted(f for f, c in count.items() if 2 * c >= len(grp)))
+        if len(grp) >= 2 and len(frames):
+            # an arrival is late in a view where something still hides the object: the first view that
+            # sees it standing there dates it (the frames before the majority that some view saw)
+            first = min(int(q.frames.min()) for q in grp)
+            frames = np.union1d(frames, [f for f in range(first, int(frames[0])) if f in count])
         members = {q.camera for q in grp}
         if len(grp) >= 2:  # the views vote on when the object stands there (a view that saw it late is corrected)
             for q in grp:
@@ -995,3 +1010,52 @@ def persistent_object_ids(rows: list[ObjectRow]) -> list[ObjectRow]:
                 last_seen[pid] = f
                 out.append(replace(r, object=pid))
     return sorted(out, key=lambda r: (r.frame, r.camera, r.object))
+
+
+def occlusions_while_holding(rows: list[ObjectRow], same_place_px: float = 3.0) -> list[ObjectRow]:
+    """Absences that cannot be takes are occlusions: the object stood there all along (one operative hand).
+
+    Li et al.'s scene has one operative hand: while it holds an object
+    (absent from its place after it vanished there, until it is back on
+    the table) it cannot take another.  Per camera, an object that vanishes
+    while another one is held, comes back before that one is put down, and at
+    the same place (centre
+    within ``same_place_px``, or a fifth of its smaller side) was hidden --
+    behind the held object, most often, as a carton poured next to a tea can
+    hides the can -- and gets its rows back for the frames it was missing.
+    Ids must already be persistent (:func:`persistent_object_ids`).
+    """
+    by_cam: dict[str, list[ObjectRow]] = {}
+    for r in rows:
+        by_cam.setdefault(r.camera, []).append(r)
+    out: list[ObjectRow] = list(rows)
+    for cam, rs in sorted(by_cam.items()):
+        frames: dict[str, dict[int, ObjectRow]] = {}
+        for r in rs:
+            frames.setdefault(r.object, {})[r.frame] = r
+        # every absence between two frames an object is seen: (vanished at, back at, object)
+        gaps: list[tuple[int, int, str]] = []
+        for oid, seen in frames.items():
+            fs = sorted(seen)
+            gaps.extend((a + 1, b, oid) for a, b in zip(fs, fs[1:]) if b > a + 1)
+        for start, end, oid in gaps:
+            # another object was held the whole time: vanished before, back after
+            held_throughout = any(s < start and e > end and o != oid for s, e, o in gaps)
+            if not held_throughout:
+                continue
+            before, after = frames[oid][start - 1], frames[oid][end]
+            tol = max(same_place_px, 0.2 * min(before.w, before.h))
+            if math.hypot(after.x - before.x, after.y - before.y) > tol:
+                continue  # put down elsewhere: a real take
+            out.extend(replace(before, frame=f) for f in range(start, end))
+    return sorted(out, key=lambda r: (r.frame, r.camera, r.object))
+
+
+def scene_objects(rows: list[ObjectRow], cameras: Optional[dict] = None) -> list[ObjectRow]:
+    """The cameras' presence rows as the package's ``objects.csv``: fused across the calibrated views
+    (``cameras``: {id: :class:`core.geometry.Camera`} with extrinsics, two or more; None: each view alone),
+    one id per physical object (:func:`persistent_object_ids`), and absences that cannot be takes filled
+    (:func:`occlusions_while_holding`)."""
+    if cameras is not None and len(cameras) >= 2:
+        rows = fuse_camera_views(rows, cameras)
+    return occlusions_while_holding(persistent_object_ids(rows))

@@ -5,7 +5,7 @@
   recognition from the package's templates, per camera its view templates
   ``templates/<camera>/<type>.png`` or else ``templates/<type>.png``
   (:mod:`core.vision.objects`), corrected across calibrated views
-  (:func:`core.vision.objects.fuse_camera_views`) -> ``objects.csv``, unless the package
+  (:func:`core.vision.objects.scene_objects`) -> ``objects.csv``, unless the package
   brings its own ``objects.csv`` (the paper used labeled objects);
 - workcell (Hahn et al. 2): the hand-forearm model fitted to all calibrated
   views at once, two hypotheses, winner-takes-all (:mod:`core.vision.limb3d`)
@@ -32,7 +32,7 @@ from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePa
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
-from .objects import ObjectPresenceTracker, camera_recognizer, fuse_camera_views, load_templates, persistent_object_ids, templates_for_camera
+from .objects import ObjectPresenceTracker, camera_recognizer, load_templates, scene_objects, templates_for_camera
 from .skin import AdaptiveSkinModel, median_scene
 
 TEMPLATES_DIR = "templates"
@@ -132,11 +132,12 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         hand_xy[cam.id] = np.where(np.isfinite(joint), joint, xy)
         if presence is not None:
             rows.extend(presence.rows())
-    if recognizers and len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras):
-        # calibrated views: objects found in several views fill the views where they are hidden or missed
-        rows = fuse_camera_views(rows, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras})
-    # an object put down elsewhere, or added from the other views, keeps the id it had (object permanence)
-    objects = ObjectTable.from_rows(persistent_object_ids(rows)) if recognizers else None
+    objects = None
+    if recognizers:
+        calibrated = len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras)
+        # calibrated views: objects found in several views fill the views where they are hidden or missed; an object
+        # put down elsewhere keeps its id; one that vanished in place while another was held was hidden, not taken
+        objects = ObjectTable.from_rows(scene_objects(rows, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras} if calibrated else None))
     return HandTable(hand_xy), objects
 
 
