@@ -576,7 +576,7 @@ class ObjectPresenceTracker:
 
     def __init__(self, camera: str, recognizer: SiftObjectRecognizer, *, confirm_frames: int = 2, still_px: float = 2.0,
                  match_ncc: float = 0.6, max_cover: float = 0.6, backdate_frames: int = 12, sift_every: int = 1,
-                 still_ncc: float = 0.97, still_margin: float = 0.02):
+                 still_ncc: float = 0.97, still_margin: float = 0.02, still_drop: float = 0.1):
         if sift_every < 1:
             raise ValueError(f"sift_every must be at least 1, got {sift_every}")
         self.camera = camera
@@ -585,7 +585,7 @@ class ObjectPresenceTracker:
         self.still_px = still_px
         self.match_ncc = match_ncc
         self.max_cover = max_cover
-        self.still_ncc, self.still_margin = still_ncc, still_margin
+        self.still_ncc, self.still_margin, self.still_drop = still_ncc, still_margin, still_drop
         self.sift_every = int(sift_every)
         # an arrival is dated back through the frames since the last SIFT run as well
         self.backdate_frames = backdate_frames + self.sift_every
@@ -719,20 +719,27 @@ class ObjectPresenceTracker:
         # Date the arrival back through the recent frames in which the patch is the resting object's.  A
         # held object about to be released already stands (nearly) there but moves with the hand by a
         # pixel or so: its NCC with the rest patch is 0.65-0.95 where a resting one's is 0.99 (only
-        # noise differs), so the criterion is the NCC level of this object at rest, less ``still_margin``:
-        # the lowest NCC of the frames between the two discoveries at the same place, where it stood
-        # (where the hand leaves enough of it free), however the scene around it changed meanwhile (a
-        # neighbour taken away changes the box's background).
-        level = self.still_ncc
-        resting = [self._rest_ncc(inst, g, c) for f, g, c in self.history if first_frame <= f < self.frame]
-        resting = [v for v in resting if v is not None]
-        if resting:
-            level = min(level, min(resting) - self.still_margin)
+        # noise differs).  The criterion is the object's NCC level at rest less ``still_margin``, at the
+        # first discovery -- but where the scene around it changed meanwhile (a neighbour taken away, the
+        # withdrawing hand) a level that follows the later frames down by at most ``still_drop`` per frame
+        # (a release is a jump, a changing scene a drift) -- and never below the lowest level of the frames
+        # between the two discoveries (the first may have caught the object still held at its place).
+        def level_at(f: int) -> Optional[float]:
+            g_c = next(((g, c) for k, g, c in self.history if k == f), None)
+            return None if g_c is None or g_c[0].shape != grey.shape else self._rest_ncc(inst, g_c[0], g_c[1])
+
+        first_level = level_at(first_frame)
+        first_level = self.still_ncc if first_level is None else min(self.still_ncc, first_level - self.still_margin)
+        between = [v for v in (self._rest_ncc(inst, g, c) for k, g, c in self.history if first_frame <= k < self.frame) if v is not None]
+        floor = min(self.still_ncc, min(between) - self.still_margin) if between else first_level
+        later = 1.0
         for f, g, c in reversed(self.history):
             if f >= self.frame:
                 continue
-            if not self._at_rest(inst, g, c, level):
+            ncc = self._rest_ncc(inst, g, c)
+            if ncc is None or ncc < max(self.match_ncc, floor, min(first_level, later - self.still_drop)):
                 break
+            later = ncc
             self.present[f][inst.id] = xywh.copy()
 
     def _rest_ncc(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray]) -> Optional[float]:
@@ -747,11 +754,6 @@ class ObjectPresenceTracker:
             return None
         ncc = masked_ncc(patch, inst.patch, valid)
         return float(ncc) if math.isfinite(ncc) else None
-
-    def _at_rest(self, inst: _Instance, grey: np.ndarray, cover: Optional[np.ndarray], level: float) -> bool:
-        """Whether a past frame shows the object exactly as at rest (NCC >= ``level`` on the pixels the hand leaves free)."""
-        ncc = self._rest_ncc(inst, grey, cover)
-        return ncc is not None and ncc >= level
 
     def rows(self) -> list[ObjectRow]:
         out = []
@@ -835,7 +837,8 @@ def _placements(rows: list[ObjectRow]) -> list[_Placement]:
 
 
 def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: float = 0.05, min_overlap: float = 0.5,
-                      max_residual_px: float = 3.0, size_tolerance: float = 0.3, region_margin_m: float = 0.3) -> list[ObjectRow]:
+                      max_residual_px: float = 3.0, size_tolerance: float = 0.3, region_margin_m: float = 0.3,
+                      first_view_arrivals: bool = True) -> list[ObjectRow]:
     """The cameras' objects corrected across the calibrated views (objects stand on the table top, z = 0).
 
     Each camera's rest placements (an instance at one pose over a run of
@@ -857,7 +860,8 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
     3. An object seen in several views stands there on the frames at least
        half of its views have it, and from the first frame a view saw it
        standing there (an arrival is late in a view where something still
-       hides the object); its placements take those frames.
+       hides the object; ``first_view_arrivals=False``: the vote alone); its
+       placements take those frames.
     4. Every object (seen in two or more views, or in one that passed 2.) is
        added to the views that miss it -- hidden behind another
        object there, or not recognised -- as its projected box on the frames
@@ -923,7 +927,7 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
             for f in q.frames:
                 count[int(f)] = count.get(int(f), 0) + 1
         frames = np.array(sorted(f for f, c in count.items() if 2 * c >= len(grp)))
-        if len(grp) >= 2 and len(frames):
+        if first_view_arrivals and len(grp) >= 2 and len(frames):
             # an arrival is late in a view where something still hides the object: the first view that
             # sees it standing there dates it (the frames before the majority that some view saw)
             first = min(int(q.frames.min()) for q in grp)
