@@ -234,3 +234,24 @@ def test_forearm_length_is_measured_where_the_skin_ends(clip):
     assert all(found["max", s] >= found["median", s] for s in (0.0, 0.02, 0.04))
     with pytest.raises(ValueError, match="length_view_rule"):
         L.measure_forearm_length(ev, sim.cameras, model, pose, replace(cfg, length_view_rule="mean"))
+
+
+def test_forearm_measure_by_the_colour_edge_does_not_lean_outwards(clip):
+    """At the true pose the limb probability's edge leans outwards (mixed rim pixels), the colour edge agreeing with it
+    much less: the colour-edge measure is the shorter one, by at most a centimetre; an unknown edge is refused."""
+    from dataclasses import replace
+
+    sim, truth, frames, evidence, cfg = clip
+    gaps = []
+    for t in (0, 20, 39):
+        T = truth[t]
+        model = _model(T)
+        ev = evidence.frame(frames[t])
+        m = {e: L.measure_forearm_length(ev, sim.cameras, model, T, replace(cfg, length_edge=e, length_view_rule="median"))
+             for e in ("colour", "probability")}
+        if None not in m.values():
+            gaps.append(m["probability"] - m["colour"])
+    assert len(gaps) >= 2
+    assert 0.0 < np.median(gaps) < 0.01
+    with pytest.raises(ValueError, match="length_edge"):
+        L.measure_forearm_length(ev, sim.cameras, model, T, replace(cfg, length_edge="grey"))

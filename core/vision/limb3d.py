@@ -154,9 +154,17 @@ class LimbFitConfig:
     # only, so a frame's measure is mostly a lower bound and the model takes an upper quantile
     length_frames: int = 10**9
     length_every: int = 3
-    length_quantile: float = 75.0
+    length_quantile: float = 90.0  # (75 with the probability edge, whose outward lean made up some of the sleeve)
     length_min_samples: int = 8
     length_view_rule: str = "max"  # a frame's measure from its views' ("max": the tightest lower bound; "median")
+    # a view measures the length only where the forearm's image is at least this long per metre (pointing
+    # near the camera, a pixel of the edge's offset is centimetres of length)
+    length_min_px_per_m: float = 20.0
+    # the skin's end located by the colour edge where it agrees with the limb probability's (as in the fine
+    # fit): the probability edge leans outwards by the mixed rim pixels (0.5-1.5 px, half a centimetre),
+    # a bias the longest view and the upper quantile select and the wrist's slide multiplies;
+    # "probability": the probability edge alone
+    length_edge: str = "colour"
     # other skin (the head and neck, the other forearm): learnt from the sequence as 3D spheres where
     # skin-coloured blobs the tracked limb does not explain keep triangulating; inside their images the
     # limb probability is no evidence (a hand at the face must not let the forearm slide onto it)
@@ -1137,7 +1145,7 @@ class LimbTracker:
         return win.pose.copy()
 
     def _measure_forearm(self, ev: "FrameEvidence", pose: np.ndarray) -> None:
-        """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quartile."""
+        """One more forearm-length sample (:func:`measure_forearm_length`); the model takes their upper quantile (``length_quantile``)."""
         length = measure_forearm_length(ev, self.cameras, self.model, pose, self.config)
         if length is None:
             return
@@ -1273,27 +1281,41 @@ def initial_pose(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: 
 
 def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model: LimbModel, pose: np.ndarray,
                            config: LimbFitConfig, search_px: float = 24.0) -> Optional[float]:
-    """The forearm length seen in one frame: from the wrist to where the skin ends at the elbow, median over the views.
+    """The forearm length seen in one frame: from the wrist to where the skin ends at the elbow, over the views.
 
     Along the projected forearm axis, beyond the model's elbow rim, the
-    limb probability's edge is searched over ``search_px``; its offset,
-    converted to metres along the 3D axis in that view, corrects the model's
-    length.  A sleeve over the elbow makes the skin end early, so a frame's
-    measure is a lower bound more often than an upper one.
+    limb probability's edge is searched over ``search_px``; with
+    ``length_edge = "colour"`` the colour edge (Fisher criterion, as in the
+    fine fit) replaces it where the two agree, and a view without agreement
+    gives no measure -- the probability edge leans outwards by the mixed rim
+    pixels (about half a centimetre here), a bias the longest view and the
+    upper quantile over the frames select and the wrist's slide into the
+    hand multiplies.  The offset, converted to metres along the 3D axis in
+    that view, corrects the model's length.  A sleeve over the elbow makes
+    the skin end early, so a view's measure is a lower bound more often
+    than an upper one (``length_view_rule``: the longest view's, or their
+    median).
     """
+    if config.length_edge not in ("colour", "probability"):
+        raise ValueError(f"LimbFitConfig.length_edge must be 'colour' or 'probability', got {config.length_edge!r}")
     uv, nrm = contour_points_views(model, pose[None], cameras, config.points_per_cone)
     mid = uv.shape[2] - 3  # the central elbow-rim point
     E, W = pose[0], pose[1]
     u = _unit(W - E)
     out = []
     for v, cam in enumerate(cameras):
-        off, _ = edge_offsets(ev.prob[v], ev.local(v, uv[v, 0, mid:mid + 1]), nrm[v, 0, mid:mid + 1], search_px, config.window_px,
-                              config.min_contrast)
+        p, n = ev.local(v, uv[v, 0, mid:mid + 1]), nrm[v, 0, mid:mid + 1]
+        off, _ = edge_offsets(ev.prob[v], p, n, search_px, config.window_px, config.min_contrast)
         if not np.isfinite(off[0]):
             continue
+        if config.length_edge == "colour":
+            c_off, fisher = colour_edge_offsets(ev.colour[v], p, n, search_px, config.window_px, config.noise_sigma)
+            if not (abs(c_off[0] - off[0]) <= config.fine_agreement_px and fisher[0] >= config.min_fisher):
+                continue
+            off = c_off
         moved = contour_points(model, np.stack([E - 0.01 * u, W, pose[2]])[None], cam, config.points_per_cone)[0][0, mid]
         px_per_m = float(np.dot(moved - uv[v, 0, mid], nrm[v, 0, mid])) / 0.01
-        if px_per_m < 20.0:  # the forearm points at the camera: its length is not seen in this view
+        if px_per_m < config.length_min_px_per_m:  # the forearm points at the camera: its length is not seen in this view
             continue
         out.append(float(np.linalg.norm(W - E)) + float(off[0]) / px_per_m)
     if not out:
