@@ -307,3 +307,29 @@ def test_fusion_dates_an_arrival_by_the_first_view_that_sees_it():
         got = {r.frame for r in fused if r.camera == cam and r.type == "cup"}
         truth = {r.frame for r in rows if r.camera == cam and r.type == "cup"}
         assert got == truth, cam
+
+
+def test_fusion_drops_a_single_view_look_alike_the_other_views_would_see():
+    """A 'cup' found in cam1 only, on the table 15 cm from the real cup (which cam2-cam4 see): the other views
+    look at that spot and find no cup there, so it is a look-alike; the real objects are untouched."""
+    from core.formats import ObjectRow
+    from core.sim import tabletop as tt
+    from core.vision.objects import fuse_camera_views, upright_box
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=False)
+    t = sim.objects
+    rows = [ObjectRow(int(f), str(c), str(o), str(ty), *map(float, b)) for f, c, o, ty, b in zip(t.frame, t.camera, t.object, t.type, t.xywh)]
+    given = [r for r in rows if not (r.camera == "cam1" and r.type == "cup")]  # the real cup hidden in cam1
+    kind = tt.OBJECT_KINDS["cup"]
+    base = np.asarray(sim.object_base[0, sim.object_types.index("cup"), :2]) + np.array([0.0, 0.15])
+    box = upright_box(sim.cameras["cam1"], base, kind.radius, kind.height)
+    assert sim.cameras["cam1"].in_image(box[:2])
+    given += [ObjectRow(f, "cam1", "cup-9", "cup", *map(float, box)) for f in range(0, 60)]
+    fused = fuse_camera_views(_one_box_per_placement(given), sim.cameras)
+    assert not any(r.object == "cup-9" for r in fused)
+    near = [r for r in fused if r.camera == "cam1" and r.type == "cup" and math.hypot(r.x - box[0], r.y - box[1]) < 3.0]
+    assert not near
+    kept = {(r.frame, r.camera, r.object) for r in fused}
+    assert all((r.frame, r.camera, r.object) in kept for r in _one_box_per_placement(given) if r.object != "cup-9")
+    with_it = fuse_camera_views(_one_box_per_placement(given), sim.cameras, drop_unconfirmed=False)
+    assert any(r.object == "cup-9" for r in with_it)

@@ -838,7 +838,7 @@ def _placements(rows: list[ObjectRow]) -> list[_Placement]:
 
 def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: float = 0.05, min_overlap: float = 0.5,
                       max_residual_px: float = 3.0, size_tolerance: float = 0.3, region_margin_m: float = 0.3,
-                      first_view_arrivals: bool = True) -> list[ObjectRow]:
+                      first_view_arrivals: bool = True, drop_unconfirmed: bool = True) -> list[ObjectRow]:
     """The cameras' objects corrected across the calibrated views (objects stand on the table top, z = 0).
 
     Each camera's rest placements (an instance at one pose over a run of
@@ -856,7 +856,11 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
        base lies more than ``region_margin_m`` outside the rectangle of the
        bases of the objects seen in several views (where the objects stand;
        with at least two such objects), is a look-alike patch (on the wall,
-       beyond the table's edge) and is dropped.
+       beyond the table's edge) and is dropped; so is one that two or more
+       other views would see (its cylinder projects into them) but where none
+       has its type, while an object of the type stands elsewhere, seen by
+       several views (``drop_unconfirmed``; p1 water_plant 5, seed 1: a 'cup'
+       found in cam1 only, while the cup hides behind the milk carton there).
     3. An object seen in several views stands there on the frames at least
        half of its views have it, and from the first frame a view saw it
        standing there (an arrival is late in a view where something still
@@ -914,9 +918,30 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
         ref = sizes.get(p.type)
         return ref is None or bool(np.all(np.abs(p.upright[2:] / ref - 1.0) <= size_tolerance))
 
-    kept = {id(p) for k, grp in enumerate(groups) for p in grp if len(grp) >= 2 or has_size(p)}
+    multi = [k for k in fitted if len(groups[k]) >= 2]
+
+    def unconfirmed(p: _Placement) -> bool:
+        """A single-view placement while an object of its type stands elsewhere, seen by several views: a look-alike
+        when two or more other views would see it (its cylinder projects into them) and none has its type near it."""
+        rivals = [k for k in multi if groups[k][0].type == p.type and len(np.intersect1d(groups[k][0].frames, p.frames))
+                  and np.linalg.norm(fitted[k][:2] - p.upright[:2]) > max_distance_m]
+        if not drop_unconfirmed or not rivals:
+            return False
+        blind = 0
+        for cid, cam in cameras.items():
+            if cid == p.camera:
+                continue
+            box = upright_box(cam, p.upright[:2], p.upright[2], p.upright[3])
+            if not np.all(np.isfinite(box)) or not cam.in_image(box[:2]):
+                continue
+            near = any(q.camera == cid and q.type == p.type and np.linalg.norm(q.upright[:2] - p.upright[:2]) <= max_distance_m
+                       and len(np.intersect1d(q.frames, p.frames)) for q in places)
+            blind += not near
+        return blind >= 2
+
+    kept = {id(p) for k, grp in enumerate(groups) for p in grp if len(grp) >= 2 or (has_size(p) and not unconfirmed(p))}
     for k, grp in enumerate(groups):
-        if len(grp) == 1 and has_size(grp[0]) and (grp[0].type in sizes or region is not None):
+        if len(grp) == 1 and id(grp[0]) in kept and (grp[0].type in sizes or region is not None):
             fitted[k] = grp[0].upright
     added: list[tuple[str, str, np.ndarray, np.ndarray]] = []  # camera, type, frames, box
     for k, upright in fitted.items():
