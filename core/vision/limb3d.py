@@ -637,6 +637,20 @@ def colour_edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, sea
     return np.where(valid_pt, off, np.nan), np.where(valid_pt, top, 0.0)
 
 
+def agreed_colour_edges(colour: np.ndarray, uv: np.ndarray, normal: np.ndarray, prob_offsets: np.ndarray, search_px: float,
+                        config: LimbFitConfig) -> np.ndarray:
+    """The colour edge's offsets where they agree with the limb probability's edge (``prob_offsets``), NaN elsewhere.
+
+    The colour edge is unbiased (the probability edge leans outwards by the
+    mixed rim pixels); it is taken only where it lies within
+    ``fine_agreement_px`` of the probability edge with a Fisher criterion of
+    at least ``min_fisher``, so clutter cannot pull.
+    """
+    c_off, fisher = colour_edge_offsets(colour, uv, normal, search_px, config.window_px, config.noise_sigma)
+    agree = np.isfinite(prob_offsets) & (np.abs(c_off - prob_offsets) <= config.fine_agreement_px) & (fisher >= config.min_fisher)
+    return np.where(agree, c_off, np.nan)
+
+
 @dataclass
 class FrameEvidence:
     """One frame's images for the fit: limb probability and float32 colour per view, each an image
@@ -719,11 +733,7 @@ class LimbFitter:
         off, contrast = edge_offsets(ev.prob[view], uv, nrm, search, cfg.window_px, cfg.min_contrast)
         weight = np.minimum(contrast / 0.6, 1.0)
         if fine:
-            # the colour edge is unbiased (the probability edge leans outwards by the mixed rim pixels);
-            # it is taken only where it agrees with the limb's probability edge, so clutter cannot pull
-            c_off, fisher = colour_edge_offsets(ev.colour[view], uv, nrm, search, cfg.window_px, cfg.noise_sigma)
-            agree = np.isfinite(off) & (np.abs(c_off - off) <= cfg.fine_agreement_px) & (fisher >= cfg.min_fisher)
-            off = np.where(agree, c_off, np.nan)
+            off = agreed_colour_edges(ev.colour[view], uv, nrm, off, search, cfg)
         # the elbow's rim: the sleeve may hide the start of the forearm, so skin that begins later than
         # the model's elbow is weak evidence; skin reaching farther back than the model is not
         cap = slice(len(uv) - 4, len(uv) - 1)
@@ -1309,10 +1319,9 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
         if not np.isfinite(off[0]):
             continue
         if config.length_edge == "colour":
-            c_off, fisher = colour_edge_offsets(ev.colour[v], p, n, search_px, config.window_px, config.noise_sigma)
-            if not (abs(c_off[0] - off[0]) <= config.fine_agreement_px and fisher[0] >= config.min_fisher):
+            off = agreed_colour_edges(ev.colour[v], p, n, off, search_px, config)
+            if not np.isfinite(off[0]):
                 continue
-            off = c_off
         moved = contour_points(model, np.stack([E - 0.01 * u, W, pose[2]])[None], cam, config.points_per_cone)[0][0, mid]
         px_per_m = float(np.dot(moved - uv[v, 0, mid], nrm[v, 0, mid])) / 0.01
         if px_per_m < config.length_min_px_per_m:  # the forearm points at the camera: its length is not seen in this view
