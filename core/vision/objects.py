@@ -724,19 +724,14 @@ class ObjectPresenceTracker:
         # withdrawing hand) a level that follows the later frames down by at most ``still_drop`` per frame
         # (a release is a jump, a changing scene a drift) -- and never below the lowest level of the frames
         # between the two discoveries (the first may have caught the object still held at its place).
-        def level_at(f: int) -> Optional[float]:
-            g_c = next(((g, c) for k, g, c in self.history if k == f), None)
-            return None if g_c is None or g_c[0].shape != grey.shape else self._rest_ncc(inst, g_c[0], g_c[1])
-
-        first_level = level_at(first_frame)
+        rest = {f: self._rest_ncc(inst, g, c) for f, g, c in self.history if f < self.frame}  # once per recent frame, in frame order
+        first_level = rest.get(first_frame)
         first_level = self.still_ncc if first_level is None else min(self.still_ncc, first_level - self.still_margin)
-        between = [v for v in (self._rest_ncc(inst, g, c) for k, g, c in self.history if first_frame <= k < self.frame) if v is not None]
+        between = [v for f, v in rest.items() if f >= first_frame and v is not None]
         floor = min(self.still_ncc, min(between) - self.still_margin) if between else first_level
         later = 1.0
-        for f, g, c in reversed(self.history):
-            if f >= self.frame:
-                continue
-            ncc = self._rest_ncc(inst, g, c)
+        for f in sorted(rest, reverse=True):
+            ncc = rest[f]
             if ncc is None or ncc < max(self.match_ncc, floor, min(first_level, later - self.still_drop)):
                 break
             later = ncc
@@ -923,9 +918,11 @@ def fuse_camera_views(rows: list[ObjectRow], cameras: dict, *, max_distance_m: f
     def unconfirmed(p: _Placement) -> bool:
         """A single-view placement while an object of its type stands elsewhere, seen by several views: a look-alike
         when two or more other views would see it (its cylinder projects into them) and none has its type near it."""
+        if not drop_unconfirmed:
+            return False
         rivals = [k for k in multi if groups[k][0].type == p.type and len(np.intersect1d(groups[k][0].frames, p.frames))
                   and np.linalg.norm(fitted[k][:2] - p.upright[:2]) > max_distance_m]
-        if not drop_unconfirmed or not rivals:
+        if not rivals:
             return False
         blind = 0
         for cid, cam in cameras.items():
