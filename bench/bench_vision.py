@@ -81,6 +81,14 @@ def bench_hand(frames_n: int) -> None:
         dt = time.perf_counter() - t0
         best = dt if best is None else min(best, dt)
 
+    # the views correcting each other's hand, on the simulator's four tracks (the cost does not depend on the pixels)
+    from core.vision.hand_views import fuse_hand_views
+    tracks = {c: sim.hand_uv_true[c][:n] + 3.0 for c in sim.cameras}
+    t0 = time.perf_counter()
+    for _ in range(10):
+        fuse_hand_views(tracks, sim.cameras)
+    t_fuse = (time.perf_counter() - t0) / 10
+
     generic = {t: template_image(t, sim.texture_seed) for t in sim.object_types}
     rec = SiftObjectRecognizer(generic)
     k = min(n, 10)
@@ -102,6 +110,7 @@ def bench_hand(frames_n: int) -> None:
     print(f"  once      static scene (median of {len(scene_sample_frames(n))} frames) {1000 * t_scene:8.1f} ms per video")
     print(f"  measured  step + backward pass + joint path (best of 3) {_rate(n, best):8.0f} frames/s   target >= 1000")
     print(f"  measured  the same with the scene learning of this video {_rate(n, best + t_scene):8.0f} frames/s")
+    print(f"  measured  the {len(tracks)} views' tracks corrected by each other (hand_views) {_rate(n, t_fuse):8.0f} frames/s of all views")
     print(f"  reference SIFT objects, generic templates (2x)      {_rate(k, t_sift):8.1f} frames/s")
     print(f"  measured  objects full search, view templates (SIFT 3x + NCC) {_rate(k, t_view):8.2f} frames/s "
           f"(the pipeline runs it every 15th frame; presence checks between cost ~1 ms)")

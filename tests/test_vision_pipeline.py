@@ -19,7 +19,7 @@ from core.vision.pipeline import detect_observations, detect_package, open_camer
 
 N_TABLETOP = 75
 #: share of the visible frames of the clip tracked within 8 px, measured (docs/results/vision.md)
-KEPT_MEASURED = 0.85
+KEPT_MEASURED = 0.92
 
 
 def _short_tabletop(root: Path, n: int = N_TABLETOP):
@@ -134,10 +134,11 @@ def test_tabletop_detection_from_video(detected_tabletop):
     assert (out / "hand2d.csv").is_file() and (out / "objects.csv").is_file() and (out / "cam1.avi").exists()
     median, tracked, visible, kept = _hand_figures(pkg, sim, masks)
     assert visible > 200
-    # measured on this clip (docs/results/vision.md): a position in 99.7 % of the visible frames (the
-    # resting hand of the first frames included), median 3.46 px, within 8 px in 85 % of them
+    # measured on this clip (docs/results/vision.md): a position in every visible frame (the resting hand of
+    # the first frames included), median 3.25 px, within 8 px in 92 % of them (3.51 px, 85 % before the views
+    # corrected each other's hand)
     assert tracked >= 0.98
-    assert median < 3.6
+    assert median < 3.4
     assert kept >= KEPT_MEASURED - 0.02
 
 
@@ -165,8 +166,8 @@ def test_tabletop_objects_meet_target(detected_tabletop):
     assert total >= 12 and found >= 0.95 * total
 
 
-@pytest.mark.xfail(strict=True, reason="median 3.51 px, 85 % kept on this clip (target 3 px, 98 %): hands hidden behind what they "
-                                       "hold, arm ends mistaken in stretches; docs/results/vision.md")
+@pytest.mark.xfail(strict=True, reason="median 3.25 px, 92 % kept on this clip (target 3 px, 98 %): hands hidden behind what they "
+                                       "hold in several views at once, arm ends mistaken in stretches; docs/results/vision.md")
 def test_tabletop_hand_meets_target(detected_tabletop):
     _, pkg, sim, masks = detected_tabletop
     median, _, _, kept = _hand_figures(pkg, sim, masks)

@@ -1,7 +1,7 @@
 """Accuracy of the vision front end against the simulators' noise-free truth.
 
-    python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4]
-    python -m core.vision.accuracy hand-pool PERSON:TASK:REPETITION... [--seed 4]
+    python -m core.vision.accuracy hand  PERSON TASK REPETITION [--frames N] [--seed 4] [--no-fuse]
+    python -m core.vision.accuracy hand-pool PERSON:TASK:REPETITION... [--seed 4] [--no-fuse]
     python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15] [--generic] [--no-fuse]
     python -m core.vision.accuracy objects-pool PERSON:TASK:REPETITION... [--seed 4] [--no-fuse]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
@@ -10,7 +10,8 @@
 ``hand``: renders the tabletop sequence (frames pass through JPEG at the
 videos' quality, as the MJPG files do), tracks the hand per camera as the
 pipeline does (static scene from the first frames, causal tracker, backward
-pass, joint path over the clip) and reports, over the frames where the hand
+pass, joint path over the clip; then, unless ``--no-fuse``, the views
+correct each other, :mod:`core.vision.hand_views`) and reports, over the frames where the hand
 is visible (at least 10 pixels of the renderer's noise-free hand mask within
 6 px of the true centre), the median and 90th-percentile error, the share
 of visible frames tracked within 8 px ("kept"), and the frames more than
@@ -43,18 +44,26 @@ def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
 
 
 def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9,
-                  smooth: bool = True) -> dict[str, dict[str, float]]:
+                  smooth: bool = True, fuse: bool = True) -> dict[str, dict[str, float]]:
+    """Per camera: the tracked hand against the renderer's truth (see the module docstring).
+
+    ``fuse``: the cameras' tracks corrected across the calibrated views
+    (:func:`core.vision.hand_views.fuse_hand_views`), as the pipeline does.
+    """
     from ..sim import tabletop as tt
     from ..sim.tabletop_render import VIDEO_QUALITY, render_frames
     from .hand_tracker import HandTracker, scene_sample_frames
+    from .hand_views import fuse_hand_views
     from .skin import AdaptiveSkinModel, median_scene
 
     sim = tt.simulate_sequence(seed, person, task, repetition, video=True)
-    out = {}
     yy, xx = np.ogrid[:tt.IMAGE_HEIGHT, :tt.IMAGE_WIDTH]
+    n = min(frames, sim.frame_count)
+    tracks: dict[str, np.ndarray] = {}
+    visible: dict[str, np.ndarray] = {}
+    clear: dict[str, np.ndarray] = {}
     for cam in sim.cameras:
         truth = sim.hand_uv_true[cam]
-        n = min(frames, sim.frame_count)
         clip = []
         for f, (frame, mask) in enumerate(render_frames(sim, cam, hand_mask=True)):
             if f >= n:
@@ -62,15 +71,14 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
             clip.append((_jpeg(frame, VIDEO_QUALITY), mask))
         tracker = HandTracker(tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT, scene=median_scene([clip[i][0] for i in scene_sample_frames(n)], AdaptiveSkinModel()))
         est = np.full((n, 2), np.nan)
-        visible = np.zeros(n, bool)
-        clear = np.zeros(n, bool)
+        visible[cam], clear[cam] = np.zeros(n, bool), np.zeros(n, bool)
         for f, (frame, mask) in enumerate(clip):
             obs = tracker.step(frame)
             if obs.xy is not None:
                 est[f] = obs.xy
             u, v = truth[f]
             seen = int(((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum()) if np.isfinite(u) else 0
-            visible[f], clear[f] = seen >= 10, seen >= 60
+            visible[cam][f], clear[cam][f] = seen >= 10, seen >= 60
         tracker.finish()
         for f, xy in tracker.pop_revisions().items():
             if f < n and not np.isfinite(est[f, 0]):
@@ -78,16 +86,21 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
         if smooth:
             joint = tracker.smoothed_track(n)
             est = np.where(np.isfinite(joint), joint, est)
-        err = np.hypot(*(est - truth[:n]).T)
-        errs = err[visible & np.isfinite(err)]
-        n_vis = int(visible.sum())
-        errs_clear = err[clear & np.isfinite(err)]
+        tracks[cam] = est
+    if fuse:
+        tracks, _ = fuse_hand_views(tracks, sim.cameras)
+    out = {}
+    for cam, est in tracks.items():
+        err = np.hypot(*(est - sim.hand_uv_true[cam][:n]).T)
+        errs = err[visible[cam] & np.isfinite(err)]
+        n_vis = int(visible[cam].sum())
+        errs_clear = err[clear[cam] & np.isfinite(err)]
         out[cam] = {"visible": n_vis, "median_px": float(np.median(errs)) if len(errs) else float("nan"),
                     "p90_px": float(np.percentile(errs, 90)) if len(errs) else float("nan"),
                     "kept": float((errs <= 8.0).sum()) / max(n_vis, 1), "far_frames": int((errs > 20.0).sum()),
-                    "clear": int(clear.sum()), "median_clear_px": float(np.median(errs_clear)) if len(errs_clear) else float("nan"),
-                    "kept_clear": float((errs_clear <= 8.0).sum()) / max(int(clear.sum()), 1),
-                    "errors": err, "visible_mask": visible}
+                    "clear": int(clear[cam].sum()), "median_clear_px": float(np.median(errs_clear)) if len(errs_clear) else float("nan"),
+                    "kept_clear": float((errs_clear <= 8.0).sum()) / max(int(clear[cam].sum()), 1),
+                    "errors": err, "visible_mask": visible[cam]}
     return out
 
 
@@ -285,9 +298,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="vision accuracy against simulator truth")
     sub = ap.add_subparsers(dest="what", required=True)
     h = _add_sequence_args(sub.add_parser("hand"))
+    h.add_argument("--no-fuse", action="store_true", help="each camera's track on its own (no correction across the calibrated views)")
     hp = sub.add_parser("hand-pool", help="hand figures pooled over several sequences, given as PERSON:TASK:REPETITION")
     hp.add_argument("specs", nargs="+")
     hp.add_argument("--seed", type=int, default=4)
+    hp.add_argument("--no-fuse", action="store_true")
     o = _add_sequence_args(sub.add_parser("objects"))
     o.add_argument("--sift-every", type=int, default=15)
     o.add_argument("--generic", action="store_true", help="the generic frontal templates instead of the view templates")
@@ -307,7 +322,7 @@ def main(argv=None) -> int:
     ld.add_argument("--detected", required=True, help="where `actrec detect` wrote the packages")
     a = ap.parse_args(argv)
     if a.what == "hand":
-        res = hand_accuracy(a.person, a.task, a.repetition, a.seed, a.frames)
+        res = hand_accuracy(a.person, a.task, a.repetition, a.seed, a.frames, fuse=not a.no_fuse)
         for cam, r in res.items():
             print(f"{cam}: visible {r['visible']}  median {r['median_px']:.2f} px  p90 {r['p90_px']:.2f} px  "
                   f"kept {100 * r['kept']:.1f} %  >20 px {r['far_frames']}  |  clearly visible {r['clear']}: "
@@ -318,7 +333,7 @@ def main(argv=None) -> int:
         errs = []
         for spec in a.specs:
             person, task, rep = _parse_spec(ap, "hand-pool", spec)
-            for cam, r in hand_accuracy(person, task, rep, a.seed).items():
+            for cam, r in hand_accuracy(person, task, rep, a.seed, fuse=not a.no_fuse).items():
                 e = r["errors"][r["visible_mask"]]
                 errs.append(np.where(np.isfinite(e), e, np.inf))
                 print(f"{spec} {cam}: median {r['median_px']:.2f} px  kept {100 * r['kept']:.1f} %", flush=True)

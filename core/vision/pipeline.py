@@ -1,7 +1,8 @@
 """The vision front end: from a package's camera videos to the observations the recognisers read.
 
 - tabletop (Li et al. II-A): per camera, skin-colour hand tracking
-  (:mod:`core.vision.hand_tracker`) -> ``hand2d.csv``; SIFT object
+  (:mod:`core.vision.hand_tracker`), the calibrated views correcting each
+  other (:mod:`core.vision.hand_views`) -> ``hand2d.csv``; SIFT object
   recognition from the package's templates, per camera its view templates
   ``templates/<camera>/<type>.png`` or else ``templates/<type>.png``
   (:mod:`core.vision.objects`), corrected across calibrated views
@@ -32,6 +33,7 @@ from ..formats import FormatError, HandTable, LimbTable, ObjectTable, SequencePa
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
+from .hand_views import fuse_hand_views
 from .objects import ObjectPresenceTracker, camera_recognizer, load_templates, scene_objects, templates_for_camera
 from .skin import AdaptiveSkinModel, median_scene
 
@@ -85,8 +87,13 @@ def _read_frame(src: VideoSource, cam_id: str, f: int) -> np.ndarray:
 
 
 def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, config: Optional[HandTrackerConfig] = None,
-                    progress: Optional[Callable[[int], None]] = None) -> tuple[HandTable, Optional[ObjectTable]]:
-    """Hand tracks per camera and, when the package has templates and no objects.csv, SIFT objects."""
+                    progress: Optional[Callable[[int], None]] = None, fuse_views: bool = True) -> tuple[HandTable, Optional[ObjectTable]]:
+    """Hand tracks per camera and, when the package has templates and no objects.csv, SIFT objects.
+
+    With calibrated views (and ``fuse_views``) the cameras' hand tracks are corrected by each other
+    (:func:`core.vision.hand_views.fuse_hand_views`): a view whose track is off the point that three
+    others agree on, or that lost the hand, gets that point's projection.
+    """
     T = pkg.meta.frame_count
     recognizers = {}
     if pkg.objects is None:
@@ -132,9 +139,11 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         hand_xy[cam.id] = np.where(np.isfinite(joint), joint, xy)
         if presence is not None:
             rows.extend(presence.rows())
+    calibrated = len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras)
+    if fuse_views and calibrated:
+        hand_xy, _ = fuse_hand_views(hand_xy, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras})
     objects = None
     if recognizers:
-        calibrated = len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras)
         # calibrated views: objects found in several views fill the views where they are hidden or missed; an object
         # put down elsewhere keeps its id; one that vanished in place while another was held was hidden, not taken
         objects = ObjectTable.from_rows(scene_objects(rows, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras} if calibrated else None))
