@@ -29,11 +29,16 @@ def test_a_view_off_or_without_a_hand_gets_the_others_reprojection():
     for c, frames in ((off, slice(10, 25)), (lost, slice(30, 45))):
         assert replaced[c][frames].all()
         assert np.hypot(*(fused[c][frames] - truth[c][frames]).T).max() < 3.0
-    # views that agree keep their own measurements
+    # where three or more agree, every view gets the point estimated from all of them: nearer the truth than
+    # each view's own noisy measurement, and within a pixel or two of it
+    agreed = np.ones(60, bool)
+    agreed[25:30] = False
     for c in ids[2:]:
-        assert not replaced[c].any()
-        assert np.array_equal(fused[c], xy[c])
-    assert not replaced[off][:10].any() and not replaced[off][30:].any()
+        assert replaced[c][agreed].all() and not replaced[c][~agreed].any()
+        own = np.hypot(*(xy[c][agreed] - truth[c][agreed]).T)
+        new = np.hypot(*(fused[c][agreed] - truth[c][agreed]).T)
+        assert new.mean() < own.mean() and np.hypot(*(fused[c][agreed] - xy[c][agreed]).T).max() < 3.0
+        assert np.array_equal(fused[c][~agreed], xy[c][~agreed])
 
 
 def test_two_views_cannot_overrule_two_others():

@@ -19,7 +19,7 @@ from core.vision.pipeline import detect_observations, detect_package, open_camer
 
 N_TABLETOP = 75
 #: share of the visible frames of the clip tracked within 8 px, measured (docs/results/vision.md)
-KEPT_MEASURED = 0.92
+KEPT_MEASURED = 0.98
 
 
 def _short_tabletop(root: Path, n: int = N_TABLETOP):
@@ -135,10 +135,10 @@ def test_tabletop_detection_from_video(detected_tabletop):
     median, tracked, visible, kept = _hand_figures(pkg, sim, masks)
     assert visible > 200
     # measured on this clip (docs/results/vision.md): a position in every visible frame (the resting hand of
-    # the first frames included), median 3.25 px, within 8 px in 92 % of them (3.51 px, 85 % before the views
-    # corrected each other's hand)
+    # the first frames included), median 2.73 px, within 8 px in 98 % of them (3.51 px, 85 % before the
+    # calibrated views corrected each other's hand)
     assert tracked >= 0.98
-    assert median < 3.4
+    assert median < 3.0
     assert kept >= KEPT_MEASURED - 0.02
 
 
@@ -166,9 +166,9 @@ def test_tabletop_objects_meet_target(detected_tabletop):
     assert total >= 12 and found >= 0.95 * total
 
 
-@pytest.mark.xfail(strict=True, reason="median 3.25 px, 92 % kept on this clip (target 3 px, 98 %): hands hidden behind what they "
-                                       "hold in several views at once, arm ends mistaken in stretches; docs/results/vision.md")
 def test_tabletop_hand_meets_target(detected_tabletop):
+    """Issue 5's hand target on this clip (met with the views correcting each other; not on the longer pool of
+    docs/results/vision.md, where p2's bare forearm and the plant hide the hand in several views at once)."""
     _, pkg, sim, masks = detected_tabletop
     median, _, _, kept = _hand_figures(pkg, sim, masks)
     assert median <= 3.0 and kept >= 0.98

@@ -100,7 +100,7 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
                     "kept": float((errs <= 8.0).sum()) / max(n_vis, 1), "far_frames": int((errs > 20.0).sum()),
                     "clear": int(clear[cam].sum()), "median_clear_px": float(np.median(errs_clear)) if len(errs_clear) else float("nan"),
                     "kept_clear": float((errs_clear <= 8.0).sum()) / max(int(clear[cam].sum()), 1),
-                    "errors": err, "visible_mask": visible[cam]}
+                    "errors": err, "visible_mask": visible[cam], "track": est}
     return out
 
 

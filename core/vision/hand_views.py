@@ -14,14 +14,20 @@ as measurements of one 3D point per frame:
    at most a handful of views);
 2. the best pair's inliers (most, then the smallest summed error) give the
    refined point, triangulated from all of them;
-3. where at least ``min_agree`` views agree, every other view -- one whose
-   track is off the point or that has no hand -- gets the reprojection of
-   the point, if it falls inside its image.
+3. where at least ``min_agree`` views agree, every view gets the
+   reprojection of the point, if it falls inside its image: a view whose
+   track is off the point or that has no hand gets the hand the others see,
+   and the views that agree get the point estimated from all of them
+   instead of their own blob's centroid, so the track is the same 3D motion
+   in every view (each tracker's jitter -- a blob's centroid moving with the
+   fingers, the visible part of a hand -- would otherwise be noise in the
+   speed feature v).
 
 Two views always agree up to the epipolar line, so agreement needs three
 views by default: a consensus of two could be two trackers on the same
-wrong thing (the other, resting hand is a 3D point too).  Views that agree
-are left as their trackers reported them.  Units: pixels.
+wrong thing (the other, resting hand is a 3D point too).  Frames without
+that agreement keep every view's track as its tracker reported it.  Units:
+pixels.
 """
 
 from __future__ import annotations
@@ -69,7 +75,9 @@ def fuse_hand_views(hand_xy: Mapping[str, np.ndarray], cameras: Mapping[str, Cam
     (scaled with each camera's width).  Returns the corrected tracks and,
     per camera, a boolean (T,) mask of the frames that were replaced.
     Cameras without calibration, or fewer than ``min_agree`` of them, leave
-    the tracks as they are.
+    the tracks as they are.  (Replacing only the views off the point, and
+    keeping the agreeing views' own tracks, was measured too: PER 33.2 %
+    against 25.7 % on the recognition run of docs/results/vision.md.)
     """
     if min_agree < 2:
         raise ValueError(f"min_agree must be at least 2 (two views fix a point), got {min_agree}")
@@ -115,7 +123,7 @@ def fuse_hand_views(hand_xy: Mapping[str, np.ndarray], cameras: Mapping[str, Cam
     X[~agreed] = np.nan
     proj = _reproject(cams, X)
     inside = np.stack([cam.in_image(proj[:, k]) for k, cam in enumerate(cams)], axis=1) & np.all(np.isfinite(proj), axis=-1)
-    fill = agreed[:, None] & ~best_in & inside  # (T, C)
+    fill = agreed[:, None] & inside  # (T, C)
     for k, c in enumerate(ids):
         out[c][fill[:, k]] = proj[fill[:, k], k]
         replaced[c] = fill[:, k].copy()
