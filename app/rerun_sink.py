@@ -28,7 +28,10 @@ Entity tree (what the blueprint opens on)::
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 import threading
+import time
 import uuid
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional
@@ -666,6 +669,17 @@ def record_run(
             recorder.close()
 
 
+def _group_alive(pgid: int) -> bool:
+    """Whether any process of the process group ``pgid`` is still running."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 class WebViewer:
     """The web viewer shipped in the rerun-sdk wheel, served on 127.0.0.1 only.
 
@@ -687,9 +701,7 @@ class WebViewer:
     def ensure_started(self, timeout: float = 15.0) -> str:
         import shutil
         import socket
-        import subprocess
         import sys
-        import time
 
         with self._lock:
             if self._proc is not None and self._proc.poll() is None:
@@ -716,11 +728,30 @@ class WebViewer:
             raise RuntimeError(f"the Rerun web viewer did not open port {self.port} within {timeout:.0f} s")
 
     def stop(self) -> None:
+        """Stop the viewer and everything it started.
+
+        The ``rerun`` on PATH is a Python entry point that runs the viewer
+        binary as its child, so the whole process group (its own session) is
+        signalled: terminating the wrapper alone left the binary serving.
+        """
         with self._lock:
-            if self._proc is not None and self._proc.poll() is None:
-                self._proc.terminate()
-                try:
-                    self._proc.wait(timeout=5)
-                except Exception:
-                    self._proc.kill()
-            self._proc = None
+            proc, self._proc = self._proc, None
+            if proc is None:
+                return
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                proc.poll()
+                return
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+            deadline = time.monotonic() + 2.0  # the binary got the signal too: a moment to exit on its own
+            while time.monotonic() < deadline and _group_alive(proc.pid):
+                time.sleep(0.05)
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()

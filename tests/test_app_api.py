@@ -601,3 +601,31 @@ def test_detection_error_reaches_the_run_as_a_clear_message(client, tabletop_sma
     assert "objects.csv or object templates templates/<type>.png" in rec["error"], rec["error"]
     assert str(client.app.state.ctx.store.root) not in rec["error"] and "trace" not in rec
     assert client.get(f"/api/runs/{run['id']}/result").status_code == 404
+
+
+def _group_members(pgid: int) -> list[int]:
+    """Live (non-zombie) processes of a process group, read from /proc."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_the_web_viewer_stops_with_everything_it_started():
+    """The rerun entry point runs the viewer binary as a child: stopping must not leave it serving."""
+    from app.jobs import free_port
+    from app.rerun_sink import WebViewer
+
+    viewer = WebViewer(free_port())
+    viewer.ensure_started()
+    pgid = viewer._proc.pid
+    assert _group_members(pgid)
+    viewer.stop()
+    assert _group_members(pgid) == []
+    viewer.stop()  # a second stop is harmless
