@@ -179,7 +179,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_detect(args: argparse.Namespace) -> int:
     from core.vision.pipeline import detect_package
 
-    out = detect_package(Path(args.package), Path(args.out))
+    out = detect_package(Path(args.package), Path(args.out), fuse_views=not args.no_fuse_views)
     print(f"wrote observations to {out}")
     return 0
 
@@ -247,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("detect", help="run the vision front end on a package's video and write its observations")
     p.add_argument("package")
     p.add_argument("--out", required=True)
+    p.add_argument("--no-fuse-views", action="store_true",
+                   help="tabletop: keep each camera's hand track as tracked (by default calibrated views correct each other's)")
     p.set_defaults(func=cmd_detect)
 
     for name, func, hlp in (("serve", cmd_serve, "the web app"), ("demo", cmd_demo, "simulate a demo set, train, and serve it")):

@@ -174,6 +174,21 @@ def test_tabletop_hand_meets_target(detected_tabletop):
     assert median <= 3.0 and kept >= 0.98
 
 
+def test_the_views_correct_each_others_hand_and_the_cli_can_keep_them_apart(short_tabletop, detected_tabletop, tmp_path):
+    """``actrec detect --no-fuse-views`` keeps each camera's track as tracked: on this clip those are kept in
+    fewer frames than the tracks the calibrated views corrected (85 % against 98 %, docs/results/vision.md)."""
+    from app.cli import main
+
+    pkg_dir, sim, masks = short_tabletop
+    assert main(["detect", str(pkg_dir), "--out", str(tmp_path), "--no-fuse-views"]) == 0
+    apart = load_package(tmp_path / sim.id)
+    _, fused, sim, masks = detected_tabletop
+    m_apart, _, _, kept_apart = _hand_figures(apart, sim, masks)
+    m_fused, _, _, kept_fused = _hand_figures(fused, sim, masks)
+    assert kept_apart < kept_fused - 0.05 and m_apart > m_fused
+    assert not all(np.allclose(apart.hand.for_camera(c), fused.hand.for_camera(c), equal_nan=True) for c in fused.meta.camera_ids)
+
+
 def test_detect_observations_keeps_the_package_objects_csv(short_tabletop, tmp_path):
     """With the package's own objects.csv, only the hand is detected; objects stay as given."""
     pkg_dir, sim, _ = short_tabletop

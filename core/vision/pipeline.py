@@ -176,18 +176,19 @@ def detect_workcell(pkg: SequencePackage, sources: dict[str, VideoSource], *,
     return LimbTable(joints)
 
 
-def detect_observations(pkg: SequencePackage) -> SequencePackage:
+def detect_observations(pkg: SequencePackage, *, fuse_views: bool = True) -> SequencePackage:
     """The package with hand/objects (tabletop) or limb (workcell) detected from its videos.
 
     The returned package shares ``root`` with the input (the videos stay
     where they are); its ``meta`` names the observation files so that
-    :func:`core.formats.write_package` can write them.
+    :func:`core.formats.write_package` can write them.  ``fuse_views=False``:
+    each camera's hand track as its tracker reported it (see :func:`detect_tabletop`).
     """
     sources = open_camera_videos(pkg)
     try:
         meta = pkg.meta.model_copy(deep=True)
         if pkg.scenario == "tabletop":
-            hand, objects = detect_tabletop(pkg, sources)
+            hand, objects = detect_tabletop(pkg, sources, fuse_views=fuse_views)
             meta.hand = meta.hand or "hand2d.csv"
             if objects is not None:
                 meta.objects = meta.objects or "objects.csv"
@@ -200,7 +201,7 @@ def detect_observations(pkg: SequencePackage) -> SequencePackage:
             s.close()
 
 
-def detect_package(package_path: Path, out_dir: Path) -> Path:
+def detect_package(package_path: Path, out_dir: Path, *, fuse_views: bool = True) -> Path:
     """Detect a package's observations and write a copy of it under ``out_dir/<sequence-id>/``.
 
     The copy holds the package's files (videos, templates, annotations) plus
@@ -216,7 +217,7 @@ def detect_package(package_path: Path, out_dir: Path) -> Path:
             raise FormatError(str(out_dir), None, "the output would overwrite the input package; choose another --out")
         if target.exists() and any(target.iterdir()):
             raise FormatError(str(target), None, "already exists and is not empty")
-        detected = detect_observations(pkg)
+        detected = detect_observations(pkg, fuse_views=fuse_views)
         tmp = out_dir / f".{pkg.id}.part"
         if tmp.exists():
             shutil.rmtree(tmp)
