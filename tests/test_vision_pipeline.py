@@ -225,3 +225,24 @@ def test_video_recognition_strips_observations_and_checks_repetitions(short_tabl
     assert (bare / "templates").is_dir() and all((bare / c.video).exists() for c in pkg.meta.cameras)
     with pytest.raises(ValueError, match="canonical-layout training repetitions"):
         run(tmp_path / "out", reps=(1, 4))
+
+
+def test_video_recognition_can_detect_the_views_apart(short_tabletop, tmp_path, monkeypatch):
+    """``--no-fuse-views`` reaches the detection (the before/after of docs/results/vision.md, hand round 6)."""
+    import core.vision.video_recognition as vr
+
+    seen = {}
+
+    class Detected(Exception):
+        pass
+
+    def fake_detect(path, out, **kw):
+        seen.update(kw)
+        raise Detected
+
+    monkeypatch.setattr(vr, "detect_package", fake_detect)
+    pkg_dir, _sim, _ = short_tabletop
+    for flag in (False, True):
+        with pytest.raises(Detected):
+            vr._variants(pkg_dir.parent, tmp_path / f"det{flag}", tmp_path / f"bare{flag}", pkg_dir, fuse_views=flag)
+        assert seen == {"fuse_views": flag}

@@ -1,6 +1,6 @@
 """Tabletop recognition from rendered video against recognition from the simulator's exact observations (issue 5).
 
-``python -m core.vision.video_recognition --out DIR [--seed 1] [--reps 4 5] [--persons p1 p2] [--tasks ...]``
+``python -m core.vision.video_recognition --out DIR [--seed 1] [--reps 4 5] [--persons p1 p2] [--tasks ...] [--no-fuse-views]``
 
 Li et al.'s protocol as in ``actrec experiment tabletop``: person-specific
 models trained on camera 2 of the canonical-layout repetitions, tested on all
@@ -89,7 +89,7 @@ def _without_observations(pkg_dir: Path, root: Path, objects_csv: Optional[Path]
 
 
 def _variants(video_root: Path, det_root: Path, bare_root: Path, sid_dir: Path,
-              objects_from: Optional[Path] = None) -> dict[str, Any]:
+              objects_from: Optional[Path] = None, fuse_views: bool = True) -> dict[str, Any]:
     """The three observation kinds of one rendered package (detecting it once, cached under ``det_root``).
 
     With ``objects_from`` (an earlier run's ``detected`` folder) a package detected there keeps its detected
@@ -102,17 +102,19 @@ def _variants(video_root: Path, det_root: Path, bare_root: Path, sid_dir: Path,
             earlier = load_package(objects_from / sid_dir.name, check_videos=False) if (objects_from / sid_dir.name / "sequence.json").exists() else None
             if earlier is not None and earlier.meta.objects:
                 objects_csv = objects_from / sid_dir.name / earlier.meta.objects
-        detect_package(_without_observations(sid_dir, bare_root, objects_csv), det_root)
+        detect_package(_without_observations(sid_dir, bare_root, objects_csv), det_root, fuse_views=fuse_views)
     exact = load_package(sid_dir, check_videos=False)
     detected = load_package(det, check_videos=False)
     return {"exact": exact, "video hand": replace(exact, hand=detected.hand), "video hand + objects": detected}
 
 
 def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple[str, ...] = tuple(tt.PERSONS),
-        tasks: tuple[str, ...] = tt.TASKS, train_from: str = "same", objects_from: Optional[Path] = None) -> dict[str, Any]:
+        tasks: tuple[str, ...] = tt.TASKS, train_from: str = "same", objects_from: Optional[Path] = None,
+        fuse_views: bool = True) -> dict[str, Any]:
     """``train_from="same"``: each condition's models are trained on the training sequences' observations of
     the same kind (rendered and detected like the test ones: what a user of the tool does); ``"exact"``: all
-    conditions use the models trained on the simulator's exact observations.  ``objects_from``: see :func:`_variants`."""
+    conditions use the models trained on the simulator's exact observations.  ``objects_from``: see :func:`_variants`.
+    ``fuse_views=False``: each camera's hand track as tracked (``actrec detect --no-fuse-views``)."""
     if train_from not in ("same", "exact"):
         raise ValueError(f"train_from must be 'same' or 'exact', got {train_from!r}")
     out = Path(out)
@@ -138,7 +140,7 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
                 for rep in canon:
                     if train_from == "same":
                         d = _simulated(seed, person, task, rep, video_root, video=True)
-                        kinds = _variants(video_root, det_root, bare_root, d, objects_from)
+                        kinds = _variants(video_root, det_root, bare_root, d, objects_from, fuse_views)
                         bar.advance()
                     else:
                         d = _simulated(seed, person, task, rep, out / "train", video=False)
@@ -150,7 +152,7 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
             for task in tasks:
                 for rep in reps:
                     d = _simulated(seed, person, task, rep, video_root, video=True)
-                    kinds = _variants(video_root, det_root, bare_root, d, objects_from)
+                    kinds = _variants(video_root, det_root, bare_root, d, objects_from, fuse_views)
                     ann = read_annotations(video_root / "annotations" / f"{d.name}.json", kinds["exact"].meta.frame_count)
                     for cond, pkg in kinds.items():
                         for cam in pkg.meta.camera_ids:
@@ -160,7 +162,7 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
         bar.close()
     report = {c: score_primitives(pairs[c]) for c in CONDITIONS}
     meta = {"seed": seed, "reps": list(reps), "persons": list(persons), "tasks": list(tasks), "train_from": train_from,
-            "wall_seconds": round(time.time() - t0, 1), "test_sequences": len(persons) * len(tasks) * len(reps)}
+            "wall_seconds": round(time.time() - t0, 1), "test_sequences": len(persons) * len(tasks) * len(reps), "fuse_views": fuse_views}
     (out / f"video_recognition_{train_from}.json").write_text(json.dumps({"meta": meta, "reports": report}, indent=1) + "\n", encoding="utf-8")
     return {"meta": meta, "reports": report}
 
@@ -184,11 +186,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="same: train each condition on detected training sequences of its kind; exact: on the simulator's observations")
     ap.add_argument("--objects-from", type=Path, default=None,
                     help="an earlier run's DIR/detected: packages detected there keep those objects and only the hand is detected again")
+    ap.add_argument("--no-fuse-views", action="store_true",
+                    help="detect each camera's hand on its own (no correction across the calibrated views)")
     a = ap.parse_args(argv)
     unknown = sorted(set(a.persons) - set(tuple(tt.PERSONS))) + sorted(set(a.tasks) - set(tt.TASKS))
     if unknown:
         ap.error(f"unknown person(s)/task(s): {', '.join(unknown)} (persons: {', '.join(tuple(tt.PERSONS))}; tasks: {', '.join(tt.TASKS)})")
-    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks), a.train_from, a.objects_from)
+    res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks), a.train_from, a.objects_from,
+              fuse_views=not a.no_fuse_views)
     print(format_table(res))
     return 0
 
