@@ -122,7 +122,7 @@ def fuse_hand_views(hand_xy: Mapping[str, np.ndarray], cameras: Mapping[str, Cam
         return out, replaced
     X[~agreed] = np.nan
     proj = _reproject(cams, X)
-    inside = np.stack([cam.in_image(proj[:, k]) for k, cam in enumerate(cams)], axis=1) & np.all(np.isfinite(proj), axis=-1)
+    inside = np.stack([cam.in_image(proj[:, k]) for k, cam in enumerate(cams)], axis=1)  # False where NaN
     fill = agreed[:, None] & inside  # (T, C)
     for k, c in enumerate(ids):
         out[c][fill[:, k]] = proj[fill[:, k], k]

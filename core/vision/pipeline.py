@@ -91,8 +91,8 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
     """Hand tracks per camera and, when the package has templates and no objects.csv, SIFT objects.
 
     With calibrated views (and ``fuse_views``) the cameras' hand tracks are corrected by each other
-    (:func:`core.vision.hand_views.fuse_hand_views`): a view whose track is off the point that three
-    others agree on, or that lost the hand, gets that point's projection.
+    (:func:`core.vision.hand_views.fuse_hand_views`): on the frames where three or more views agree on
+    one 3D hand point, every view gets that point's projection.
     """
     T = pkg.meta.frame_count
     recognizers = {}
@@ -140,13 +140,14 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
         if presence is not None:
             rows.extend(presence.rows())
     calibrated = len(pkg.meta.cameras) >= 2 and all(c.R is not None and c.t is not None for c in pkg.meta.cameras)
-    if fuse_views and calibrated:
-        hand_xy, _ = fuse_hand_views(hand_xy, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras})
+    cameras = {c.id: Camera.from_spec(c) for c in pkg.meta.cameras} if calibrated else None
+    if fuse_views and cameras is not None:
+        hand_xy, _ = fuse_hand_views(hand_xy, cameras)
     objects = None
     if recognizers:
         # calibrated views: objects found in several views fill the views where they are hidden or missed; an object
         # put down elsewhere keeps its id; one that vanished in place while another was held was hidden, not taken
-        objects = ObjectTable.from_rows(scene_objects(rows, {c.id: Camera.from_spec(c) for c in pkg.meta.cameras} if calibrated else None))
+        objects = ObjectTable.from_rows(scene_objects(rows, cameras))
     return HandTable(hand_xy), objects
 
 
