@@ -51,7 +51,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         from core.sim.workcell import simulate_dataset
     out = Path(args.out)
-    written = simulate_dataset(out, seed=args.seed, video=not args.no_video, **({"small": True} if args.small else {}))
+    extra: dict = {"small": True} if args.small else {}
+    if args.image_size is not None:
+        if args.scenario != "tabletop":
+            raise CliError("--image-size: only the tabletop cameras can be rendered at another size (the workcell rig is 640x480)")
+        from core.sim.tabletop import check_image_size
+
+        try:
+            w, _, h = args.image_size.lower().partition("x")
+            extra["image_size"] = check_image_size((int(w), int(h)))
+        except ValueError as e:
+            raise CliError(f"--image-size {args.image_size!r}: {e}" if "image_size" in str(e) else
+                           f"--image-size must be WIDTHxHEIGHT, e.g. 640x480, got {args.image_size!r}") from None
+    written = simulate_dataset(out, seed=args.seed, video=not args.no_video, **extra)
     print(f"wrote {len(written)} {args.scenario} packages to {out} (ground truth in {out / 'annotations'})")
     return 0
 
@@ -208,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--no-video", action="store_true", help="observations only, no rendered video")
     p.add_argument("--small", action="store_true", help="a few sequences instead of the paper-sized dataset")
+    p.add_argument("--image-size", default=None, metavar="WxH",
+                   help="tabletop: the cameras' image size (default 320x240, Li et al.'s; 4:3, same field of view)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("train", help="learn a model from labeled packages")

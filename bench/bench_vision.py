@@ -10,6 +10,10 @@
    Beside it the baseline of MJPG decoding the same frames (what reading the
    video costs) and the bare full-frame skin mask (lookup table + morphology
    + connected components).  Target: >= 1,000 frames/s.
+   The same sequence rendered at 640x480: tracked at the front end's
+   working width (each frame reduced to 320x240 first, the reduction
+   timed with it; core.vision.pipeline.WorkingScale) against tracked at its
+   own size.
 2. Object recognition per full-search frame: generic templates (reference) and the view templates the pipeline uses (no target).
 3. 3D limb pose fitting (core.vision.limb3d), both hypotheses, three
    640x480 views per frame, frames in memory; beside it the decoding of the
@@ -116,6 +120,41 @@ def bench_hand(frames_n: int) -> None:
           f"(the pipeline runs it every 15th frame; presence checks between cost ~1 ms)")
 
 
+def bench_hand_640(frames_n: int) -> None:
+    """Hand tracking of a 640x480 video: reduced to the working width first vs at its own size."""
+    from core.sim import tabletop as tt
+    from core.sim.tabletop_render import VIDEO_QUALITY, render_frames
+    from core.vision.hand_tracker import HandTracker, scene_sample_frames
+    from core.vision.pipeline import WorkingScale
+    from core.vision.skin import AdaptiveSkinModel, median_scene
+
+    sim = tt.simulate_sequence(4, "p1", "prepare_tea", 1, video=True, image_size=(640, 480))
+    frames = []
+    for f, fr in enumerate(render_frames(sim, "cam2")):
+        if f >= frames_n:
+            break
+        frames.append(cv2.imdecode(cv2.imencode(".jpg", fr, [cv2.IMWRITE_JPEG_QUALITY, VIDEO_QUALITY])[1], cv2.IMREAD_COLOR))
+    n = len(frames)
+    rates = {}
+    for name, ws in (("reduced to 320x240", WorkingScale.for_size(640, 480)), ("at its own size", WorkingScale.for_size(640, 480, None))):
+        scene = median_scene([ws.frame(frames[i]) for i in scene_sample_frames(n)], AdaptiveSkinModel())
+        best = None
+        for _ in range(2):
+            tracker = HandTracker(ws.width, ws.height, scene=scene)
+            t0 = time.perf_counter()
+            for fr in frames:
+                tracker.step(ws.frame(fr))
+            tracker.finish()
+            tracker.smoothed_track(n)
+            dt = time.perf_counter() - t0
+            best = dt if best is None else min(best, dt)
+        rates[name] = _rate(n, best)
+    print(f"hand tracking, 640x480 video, {n} frames, 1 thread (step + backward pass + joint path, best of 2):")
+    for name, r in rates.items():
+        print(f"  measured  {name:<22} {r:8.0f} frames/s")
+    print(f"  ratio     reduced / own size          {rates['reduced to 320x240'] / rates['at its own size']:8.2f}x")
+
+
 def bench_limb(frames_n: int) -> None:
     from core.sim import workcell as wc
     from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer, lighting_gain
@@ -163,6 +202,7 @@ def main() -> int:
     ap.add_argument("--limb-frames", type=int, default=60)
     args = ap.parse_args()
     bench_hand(args.frames)
+    bench_hand_640(args.frames)
     bench_limb(args.limb_frames)
     return 0
 

@@ -277,3 +277,29 @@ def tt_render_frames(sim, camera, hand_mask=False):
     from core.sim.tabletop_render import render_frames
 
     return render_frames(sim, camera, hand_mask=hand_mask)
+
+
+def test_another_image_size_keeps_the_view_and_scales_the_noise():
+    """A 640x480 simulation sees the same scene: every projection twice as far from the corner, same motion and labels."""
+    small = tt.simulate_sequence(4, "p1", "water_plant", 2, video=False)
+    large = tt.simulate_sequence(4, "p1", "water_plant", 2, video=False, image_size=(640, 480))
+    assert [(c.width, c.height) for c in large.meta.cameras] == [(640, 480)] * 4
+    assert large.annotations == small.annotations
+    for cam in small.cameras:
+        np.testing.assert_allclose(large.hand_uv_true[cam], 2 * small.hand_uv_true[cam], atol=1e-6)
+        # the exact observations' tracker noise is defined at 320x240 and scales with the image
+        err_s = np.nanstd(small.hand.for_camera(cam) - small.hand_uv_true[cam])
+        err_l = np.nanstd(large.hand.for_camera(cam) - large.hand_uv_true[cam])
+        assert err_l == pytest.approx(2 * err_s, rel=0.05)
+    with pytest.raises(ValueError, match="4:3"):
+        tt.simulate_sequence(4, "p1", "water_plant", 2, video=False, image_size=(640, 360))
+
+
+def test_cli_image_size_errors_name_the_option(tmp_path, capsys):
+    from app.cli import main
+
+    assert main(["simulate", "tabletop", "--out", str(tmp_path / "a"), "--no-video", "--small", "--image-size", "640x360"]) == 2
+    assert "--image-size '640x360'" in capsys.readouterr().err
+    assert main(["simulate", "workcell", "--out", str(tmp_path / "b"), "--no-video", "--small", "--image-size", "640x480"]) == 2
+    assert "only the tabletop" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -246,3 +246,35 @@ def test_video_recognition_can_detect_the_views_apart(short_tabletop, tmp_path, 
         with pytest.raises(Detected):
             vr._variants(pkg_dir.parent, tmp_path / f"det{flag}", tmp_path / f"bare{flag}", pkg_dir, fuse_views=flag)
         assert seen == {"fuse_views": flag}
+
+
+def test_working_scale_maps_pixels_and_calibration_consistently():
+    from core.sim.tabletop import table_i_cameras
+    from core.vision.pipeline import WorkingScale
+
+    assert WorkingScale.for_size(320, 240).native and WorkingScale.for_size(400, 300).native
+    assert WorkingScale.for_size(640, 480, work_width=None).native
+    ws = WorkingScale.for_size(1280, 720)  # 16:9 keeps its aspect
+    assert (ws.width, ws.height, ws.sx, ws.sy) == (320, 180, 4.0, 4.0)
+    ws = WorkingScale.for_size(640, 480)
+    assert ws.frame(np.zeros((480, 640, 3), np.uint8)).shape == (240, 320, 3)
+    # a point projected by the working camera and mapped back is the native camera's projection
+    cam = table_i_cameras(image_size=(640, 480))["cam1"]
+    pts = np.array([[0.1, 0.05, 0.0], [-0.3, 0.2, 0.15]])
+    np.testing.assert_allclose(ws.point_to_native(ws.camera(cam).project(pts)), cam.project(pts), atol=1e-9)
+    # an image feature at native pixel x lands at the working pixel cv2.resize puts it on
+    img = np.zeros((480, 640), np.float32)
+    img[100:102, 300:302] = 1.0
+    small = ws.frame(img)
+    y, x = np.unravel_index(np.argmax(small), small.shape)
+    np.testing.assert_allclose(ws.point_to_native(np.array([x, y], float)), [300.5, 100.5])
+
+
+def test_a_640x480_package_is_detected_at_the_working_width_in_its_own_pixels():
+    """The tabletop front end on a 640x480 render meets the 320x240 hand and object targets, in native pixels."""
+    from core.vision.accuracy import resolution_accuracy
+
+    r = resolution_accuracy("p1", "prepare_tea", 1, (640, 480), frames=40)
+    # errors are in pixels of a 320-px-wide image: the output would be 2x off if it were left in working pixels
+    assert r["median_px"] <= 3.0 and r["kept"] >= 0.98
+    assert r["objects_found"] >= 0.95

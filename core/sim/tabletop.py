@@ -190,20 +190,37 @@ CANONICAL_LAYOUT = Layout(
 )
 
 
-def table_i_cameras(focal_px: float = FOCAL_PX) -> dict[str, Camera]:
+def table_i_cameras(focal_px: Optional[float] = None, image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT)) -> dict[str, Camera]:
     """The four cameras of Li et al. Table I, 160 cm above the floor.
+
+    ``image_size`` (width, height): Li et al.'s 320x240 by default; another size keeps the field of
+    view (the focal length scales with the width unless ``focal_px`` is given).
 
     "Distance to table" is read as the horizontal distance from the camera to
     the table's near edge along its viewing direction; every camera looks at
     the table centre (the world origin) with its pan and downward tilt.
     """
+    width, height_px = check_image_size(image_size)
+    if focal_px is None:
+        focal_px = FOCAL_PX * width / IMAGE_WIDTH
     height = CAMERA_HEIGHT_ABOVE_FLOOR_M - TABLE_HEIGHT_M
     cams = {}
     for cid, (dist, pan, tilt) in TABLE_I_VIEWS.items():
         to_centre = dist + (TABLE_DEPTH_M / 2.0) / math.cos(math.radians(pan))
         cams[cid] = Camera.from_view(distance_m=to_centre, height_m=height, pan_deg=pan, tilt_deg=tilt,
-                                     focal_px=focal_px, width=IMAGE_WIDTH, height=IMAGE_HEIGHT)
+                                     focal_px=focal_px, width=width, height=height_px)
     return cams
+
+
+def check_image_size(image_size: Sequence[int]) -> tuple[int, int]:
+    """``(width, height)`` as ints; ValueError unless at least 64x48 and 4:3 (the cameras keep Table I's field of view)."""
+    try:
+        w, h = (int(v) for v in image_size)
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size must be (width, height), got {image_size!r}") from None
+    if w < 64 or h < 48 or w * 3 != h * 4:
+        raise ValueError(f"image_size must be at least 64x48 with the 4:3 aspect of Li et al.'s cameras, got {w}x{h}")
+    return w, h
 
 
 # ---------------------------------------------------------------------------
@@ -672,8 +689,12 @@ def simulate_sequence(
     layout: Layout | str | None = None,
     video: bool = True,
     repetitions: int = REPETITIONS,
+    image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT),
 ) -> SimulatedSequence:
     """Simulate one sequence.
+
+    ``image_size`` (width, height) of the four cameras (Li et al.: 320x240); the scene, the motion
+    and the seeds do not depend on it.
 
     ``layout``: a :class:`Layout`, ``"canonical"``, ``"random"`` or None (the
     first ``CANONICAL_REPETITIONS`` repetitions canonical, the rest random).
@@ -732,7 +753,8 @@ def simulate_sequence(
         held[f0:, i] = True
         base[f0:, i] = hand[f0:] - offset
 
-    cams = table_i_cameras()
+    cams = table_i_cameras(image_size=image_size)
+    px = cams[next(iter(cams))].width / IMAGE_WIDTH  # the observation noise is defined at 320x240
     obs_rng = _rng(seed, "observe", person, task, repetition)
     rows: list[ObjectRow] = []
     uv_true: dict[str, np.ndarray] = {}
@@ -744,7 +766,7 @@ def simulate_sequence(
             changed = np.any(np.diff(base[:, i], axis=0) != 0, axis=1) | (np.diff(held[:, i].astype(int)) != 0)
             placement = np.cumsum(np.r_[False, changed])
             n_place = int(placement[-1]) + 1
-            err_c = obs_rng.normal(0, OBJECT_NOISE_SIGMA_PX, size=(n_place, 2))
+            err_c = obs_rng.normal(0, OBJECT_NOISE_SIGMA_PX * px, size=(n_place, 2))
             err_s = np.exp(obs_rng.normal(0, OBJECT_SIZE_NOISE, size=(n_place, 2)))
             boxes[:, :2] += err_c[placement]
             boxes[:, 2:] *= err_s[placement]
@@ -753,7 +775,7 @@ def simulate_sequence(
                 rows.append(ObjectRow(int(f), cid, ids[i], t, x, y, w, h))
         uv = cam.project(hand)
         uv_true[cid] = uv
-        noisy = uv + _hand_noise(obs_rng, T)
+        noisy = uv + px * _hand_noise(obs_rng, T)
         noisy[_dropouts(obs_rng, T)] = np.nan
         noisy[~cam.in_image(uv)] = np.nan
         hand_xy[cid] = np.round(noisy, 2)
@@ -808,26 +830,29 @@ def _dataset_plan(small: bool) -> list[tuple[str, str, int]]:
 
 
 def _simulate_and_write(args: tuple) -> tuple[Path, dict, Annotations]:
-    seed, person, task, rep, out, video = args
-    sim = simulate_sequence(seed, person, task, rep, video=video)
+    seed, person, task, rep, out, video, image_size = args
+    sim = simulate_sequence(seed, person, task, rep, video=video, image_size=image_size)
     root = write_sequence(sim, out, video=video)
     return root, sim.manifest_entry(), sim.annotations
 
 
-def simulate_dataset(out: Path, seed: int = 1, video: bool = True, small: bool = False, workers: Optional[int] = None) -> list[Path]:
+def simulate_dataset(out: Path, seed: int = 1, video: bool = True, small: bool = False, workers: Optional[int] = None,
+                     image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT)) -> list[Path]:
     """Write ``out/<sequence-id>/`` packages, ``out/annotations/<sequence-id>.json`` and ``out/manifest.json``.
 
     The default dataset follows Li et al. III: each task 15 times by 2
     persons (90 sequences, 4 cameras each).  ``small``: 6 sequences (2
     persons x 3 tasks, canonical and random layouts) for tests.  With video,
     sequences render in ``workers`` processes (default: up to 2).
+    ``image_size``: the cameras' (width, height), Li et al.'s 320x240 by default.
     """
+    image_size = check_image_size(image_size)
     from ..progress import Progress
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = _dataset_plan(small)
-    jobs = [(seed, p, t, r, out, video) for p, t, r in plan]
+    jobs = [(seed, p, t, r, out, video, image_size) for p, t, r in plan]
     bar = Progress(len(jobs), desc="simulate tabletop")
     results: list[tuple[Path, dict, Annotations]] = []
     if workers is None:
@@ -848,7 +873,7 @@ def simulate_dataset(out: Path, seed: int = 1, video: bool = True, small: bool =
                 bar.advance()
     finally:
         bar.close()
-    manifest = {"format": "actrec.tabletop-manifest/1", "seed": seed, "video": video, "small": small,
+    manifest = {"format": "actrec.tabletop-manifest/1", "seed": seed, "video": video, "small": small, "image_size": list(image_size),
                 "canonical_layout": CANONICAL_LAYOUT.to_dict(), "sequences": []}
     for root, entry, ann in results:
         write_annotations(out / "annotations" / f"{entry['id']}.json", ann)

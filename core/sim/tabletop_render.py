@@ -322,14 +322,17 @@ def _boxes_overlap(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
     return abs(a[0] - b[0]) * 2 < a[2] + b[2] + 2 * gap and abs(a[1] - b[1]) * 2 < a[3] + b[3] + 2 * gap
 
 
-def calibration_layout(seed: int, cameras: dict[str, Camera], gap_px: float = 3.0) -> "tt.Layout":
+def calibration_layout(seed: int, cameras: dict[str, Camera], gap_px: Optional[float] = None) -> "tt.Layout":
     """Where the objects stand when the user records the frame the view templates are cropped from.
 
     A seeded random layout of its own (neither the canonical one nor a
     sequence's), drawn again until no object's box touches another's in any
     view and every box lies inside every image, the way a user would spread
-    the objects out to crop each one cleanly.
+    the objects out to crop each one cleanly.  ``gap_px``: the least gap
+    between boxes (default 3 px at 320 px width, scaled with the image).
     """
+    if gap_px is None:
+        gap_px = 3.0 * next(iter(cameras.values())).width / tt.IMAGE_WIDTH
     rng = _rng(seed, "calibration-layout")
     for _attempt in range(500):
         layout = tt.random_layout(rng, "calibration")
@@ -356,7 +359,7 @@ def calibration_frame(camera_id: str, cam: Camera, seed: int, person: "tt.Person
     JPEG compression.
     """
     rng = _rng(seed, "calibration-frame", camera_id)
-    frame = _room_layer(camera_id, person.name, seed).copy()
+    frame = _room_layer(camera_id, person.name, seed, (cam.width, cam.height)).copy()
     _wooden_board(frame, cam, seed, layout.name)
     _left_arm(frame, cam, person)
     yaws = rng.normal(0, math.radians(20), size=len(tt.OBJECT_TYPES))
@@ -470,9 +473,9 @@ def _skin(person: tt.Person) -> tuple[int, int, int]:
 
 
 @lru_cache(maxsize=32)
-def _room_layer(camera_id: str, person_name: str, seed: int) -> np.ndarray:
+def _room_layer(camera_id: str, person_name: str, seed: int, image_size: tuple[int, int] = (tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT)) -> np.ndarray:
     """Wall, floor, table top, and the seated person's torso and head, for one camera."""
-    cam = tt.table_i_cameras()[camera_id]
+    cam = tt.table_i_cameras(image_size=image_size)[camera_id]
     person = tt.PERSONS[person_name]
     rng = _rng(seed, "room")
     W, H = cam.width, cam.height
@@ -643,7 +646,7 @@ def render_frames(sim: "tt.SimulatedSequence", camera: str, hand_mask: bool = Fa
     T = sim.frame_count
     H, W = cam.height, cam.width
 
-    room = _room_layer(camera, person.name, seed).copy()
+    room = _room_layer(camera, person.name, seed, (W, H)).copy()
     _wooden_board(room, cam, seed, sim.layout.name)
     _left_arm(room, cam, person)
 

@@ -4,6 +4,7 @@
     python -m core.vision.accuracy hand-pool PERSON:TASK:REPETITION... [--seed 4] [--no-fuse]
     python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15] [--generic] [--no-fuse]
     python -m core.vision.accuracy objects-pool PERSON:TASK:REPETITION... [--seed 4] [--no-fuse]
+    python -m core.vision.accuracy resolution PERSON TASK REPETITION --size WxH [--frames N] [--seed 4] [--native]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
     python -m core.vision.accuracy limb-dataset --data DATA --detected DETECTED
 
@@ -19,6 +20,12 @@ of visible frames tracked within 8 px ("kept"), and the frames more than
 visible (at least 60 of the ~113 pixels within 6 px: not mostly hidden
 behind what it holds or stands behind).
 
+``resolution``: the whole tabletop front end (:func:`core.vision.pipeline.detect_observations`)
+on a package rendered at another image size (MJPG videos and view templates, as a user uploads
+them): hand and object figures as above, with every pixel threshold and error given in pixels of
+a 320-px-wide image (so the figures compare across sizes), and the detection's wall time; with
+``--native`` the videos are processed at their own size instead of the front end's working width.
+
 ``limb``: renders the workcell sequence's three views, tracks the limb from
 the coarse initialisation (or, with ``--from-truth``, from the true first
 pose, which isolates the tracker from the initialisation) and reports the
@@ -33,6 +40,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from typing import Optional
 
 import cv2
 import numpy as np
@@ -274,6 +282,70 @@ def limb_dataset_accuracy(data: str, detected: str) -> list[dict]:
     return rows
 
 
+def resolution_accuracy(person: str, task: str, repetition: int, size: tuple[int, int], seed: int = 4, frames: int = 75,
+                        native: bool = False, object_width: Optional[int] = None) -> dict[str, float]:
+    """Hand and objects from a package rendered at ``size`` through the pipeline (see the module docstring).
+
+    Errors are in units of a 320-px-wide image's pixels (native error x 320 / width); visible, kept
+    and found use :func:`hand_accuracy`'s and :func:`object_accuracy`'s thresholds in those units.
+    ``native``: hand and objects at the video's own size; ``object_width``: the objects at up to this
+    width (default: the pipeline's).
+    """
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from ..formats import load_package, write_package
+    from ..sim import tabletop as tt
+    from ..sim.tabletop_render import VIDEO_QUALITY, render_frames, write_templates
+    from ..video import FrameWriter
+    from .pipeline import OBJECT_WIDTH, WORK_WIDTH, detect_observations
+
+    sim = tt.simulate_sequence(seed, person, task, repetition, video=True, image_size=size)
+    n = min(frames, sim.frame_count)
+    unit = size[0] / tt.IMAGE_WIDTH  # native pixels per 320-px-wide pixel
+    meta = sim.meta.model_copy(deep=True)
+    meta.frame_count, meta.objects, meta.hand = n, None, None
+    tmp = Path(tempfile.mkdtemp(prefix="actrec-resolution-"))
+    try:
+        pkg = tmp / sim.id
+        visible: dict[str, np.ndarray] = {}
+        yy, xx = np.ogrid[:size[1], :size[0]]
+        for cam in meta.cameras:
+            visible[cam.id] = np.zeros(n, bool)
+            truth = sim.hand_uv_true[cam.id]
+            with FrameWriter(pkg / cam.video, meta.fps, cam.width, cam.height, quality=VIDEO_QUALITY) as w:
+                for f, (frame, mask) in zip(range(n), render_frames(sim, cam.id, hand_mask=True)):
+                    w.write(frame)
+                    u, v = truth[f]
+                    if np.isfinite(u):
+                        near = ((xx - u) ** 2 + (yy - v) ** 2) <= (6 * unit) ** 2
+                        visible[cam.id][f] = int((near & (mask > 0)).sum()) >= 10 * unit * unit
+        write_templates(pkg / "templates", sim.texture_seed, sim.cameras, sim.person)
+        write_package(pkg, meta)
+        t0 = time.perf_counter()
+        det = detect_observations(load_package(pkg), work_width=None if native else WORK_WIDTH,
+                                  object_width=None if native else (object_width or OBJECT_WIDTH))
+        seconds = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    errs, found, total = [], 0, 0
+    for cam in meta.cameras:
+        err = np.hypot(*(det.hand.for_camera(cam.id)[:n] - sim.hand_uv_true[cam.id][:n]).T) / unit
+        errs.append(np.where(np.isfinite(err), err, np.inf)[visible[cam.id]])
+        truth_rows = sim.objects.per_frame(cam.id, sim.frame_count)[:n]
+        detected = det.objects.per_frame(cam.id, n)
+        for f in range(n):
+            for t in truth_rows[f]:
+                total += 1
+                d = [np.hypot(o.x - t.x, o.y - t.y) / unit for o in detected[f] if o.type == t.type]
+                found += bool(d) and min(d) <= 5.0
+    e = np.concatenate(errs)
+    return {"width": size[0], "height": size[1], "frames": n, "visible": int(len(e)), "median_px": float(np.median(e)),
+            "kept": float(np.mean(e <= 8.0)), "object_frames": total, "objects_found": found / max(total, 1),
+            "detect_s": seconds, "frames_per_s": 4 * n / seconds}
+
+
 def _parse_spec(ap: argparse.ArgumentParser, command: str, spec: str) -> tuple[str, str, int]:
     """``PERSON:TASK:REPETITION`` of the pooled commands."""
     try:
@@ -311,6 +383,11 @@ def main(argv=None) -> int:
     op.add_argument("specs", nargs="+")
     op.add_argument("--seed", type=int, default=4)
     op.add_argument("--no-fuse", action="store_true")
+    rz = _add_sequence_args(sub.add_parser("resolution", help="the tabletop pipeline on a package rendered at another image size"))
+    rz.add_argument("--size", required=True, metavar="WxH", help="e.g. 640x480 (4:3)")
+    rz.add_argument("--native", action="store_true", help="process the videos at their own size, not the front end's working width")
+    rz.add_argument("--object-width", type=int, default=None, help="recognise the objects at up to this width (default: the pipeline's)")
+    rz.set_defaults(frames=75)
     l = sub.add_parser("limb")
     l.add_argument("person")
     l.add_argument("--seed", type=int, default=5)
@@ -362,6 +439,18 @@ def main(argv=None) -> int:
                       f"events on time {r['events_on_time']}/{r['events']}" + (f"  missed: {', '.join(r['event_misses'])}" if r["event_misses"] else ""),
                       flush=True)
         print(f"pooled: found {100 * found / max(tot, 1):.1f} % of {tot} object-frames, false rows {false}, events on time {on_time}/{events}")
+    elif a.what == "resolution":
+        try:
+            w, _, h = a.size.lower().partition("x")
+            size = (int(w), int(h))
+        except ValueError:
+            ap.error(f"--size must be WIDTHxHEIGHT, got {a.size!r}")
+        r = resolution_accuracy(a.person, a.task, a.repetition, size, a.seed, a.frames, a.native, a.object_width)
+        how = " (native size)" if a.native else (f" (objects at up to {a.object_width} px)" if a.object_width else "")
+        print(f"{r['width']}x{r['height']}, {r['frames']} frames x 4 cameras{how}: "
+              f"hand median {r['median_px']:.2f} px, kept {100 * r['kept']:.1f} % of {r['visible']} visible "
+              f"(pixels of a 320-px-wide image); objects found within 5 px {100 * r['objects_found']:.1f} % of {r['object_frames']}; "
+              f"detection {r['detect_s']:.1f} s ({r['frames_per_s']:.1f} camera-frames/s)")
     elif a.what == "limb-dataset":
         rows = limb_dataset_accuracy(a.data, a.detected)
         if not rows:

@@ -155,11 +155,13 @@ def templates_for_camera(folder: Path, camera: str) -> tuple[dict[str, np.ndarra
 
 
 def camera_recognizer(templates: dict[str, np.ndarray], view_types: Iterable[str] = (),
-                      generic: Optional[dict[str, np.ndarray]] = None) -> "SiftObjectRecognizer":
-    """The recogniser for one camera: the frame upsampled 3x when it has view templates (12-40 px crops), else 2x;
+                      generic: Optional[dict[str, np.ndarray]] = None, image_width: int = 320) -> "SiftObjectRecognizer":
+    """The recogniser for one camera: a 320-px-wide frame upsampled 3x when it has view templates (12-40 px crops),
+    else 2x, a wider frame (``image_width``) proportionally less (never below 1x);
     ``generic``: the generic templates, searched by SIFT as well for the types that have a view template."""
     view_types = set(view_types)
-    return SiftObjectRecognizer(templates, view_types=view_types, upsample=3.0 if view_types else 2.0, sift_fallbacks=generic)
+    upsample = max(1.0, (3.0 if view_types else 2.0) * 320.0 / image_width)
+    return SiftObjectRecognizer(templates, view_types=view_types, upsample=upsample, sift_fallbacks=generic)
 
 
 def object_region(template: np.ndarray, tolerance: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
