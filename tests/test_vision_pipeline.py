@@ -248,6 +248,17 @@ def test_video_recognition_can_detect_the_views_apart(short_tabletop, tmp_path, 
         assert seen == {"fuse_views": flag}
 
 
+def test_video_recognition_will_not_mix_image_sizes(tmp_path):
+    """A working folder simulated at one image size is not reused for another (its detections would be stale)."""
+    from core.vision.video_recognition import _simulated
+
+    d = _simulated(1, "p1", "water_plant", 4, tmp_path, video=False, image_size=(640, 480))
+    assert load_package(d, check_videos=False).meta.cameras[0].width == 640
+    assert _simulated(1, "p1", "water_plant", 4, tmp_path, video=False, image_size=(640, 480)) == d
+    with pytest.raises(ValueError, match="simulated at 640x480, not 320x240"):
+        _simulated(1, "p1", "water_plant", 4, tmp_path, video=False)
+
+
 def test_working_scale_maps_pixels_and_calibration_consistently():
     from core.sim.tabletop import table_i_cameras
     from core.vision.pipeline import WorkingScale

@@ -1,6 +1,6 @@
 """Tabletop recognition from rendered video against recognition from the simulator's exact observations (issue 5).
 
-``python -m core.vision.video_recognition --out DIR [--seed 1] [--reps 4 5] [--persons p1 p2] [--tasks ...] [--no-fuse-views]``
+``python -m core.vision.video_recognition --out DIR [--seed 1] [--reps 4 5] [--persons p1 p2] [--tasks ...] [--no-fuse-views] [--image-size 640x480]``
 
 Li et al.'s protocol as in ``actrec experiment tabletop``: person-specific
 models trained on camera 2 of the canonical-layout repetitions, tested on all
@@ -22,8 +22,10 @@ it the objects); ``--objects-from EARLIER/detected`` re-detects only the hand
 and keeps the objects detected there.  The
 sequences are the ones of the default dataset of the same seed
 (``core.sim.tabletop.simulate_sequence``), so ``exact`` agrees with the
-experiment's figures for those repetitions.  Prints a table and writes
-``DIR/video_recognition_<train-from>.json``.
+experiment's figures for those repetitions.  ``--image-size``: every package
+(training ones too) simulated and rendered by cameras of that size (the same
+scene; the exact observations' features do not change with the size).
+Prints a table and writes ``DIR/video_recognition_<train-from>.json``.
 """
 
 from __future__ import annotations
@@ -47,13 +49,21 @@ from .pipeline import detect_package
 CONDITIONS = ("exact", "video hand", "video hand + objects")
 
 
-def _simulated(seed: int, person: str, task: str, rep: int, root: Path, video: bool) -> Path:
-    """Write one sequence of the default dataset (and its annotations) under ``root`` unless it is there."""
+def _simulated(seed: int, person: str, task: str, rep: int, root: Path, video: bool,
+               image_size: tuple[int, int] = (tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT)) -> Path:
+    """Write one sequence of the default dataset (and its annotations) under ``root`` unless it is there.
+
+    Raises ValueError if the package there was simulated at another image size (its detections would be stale)."""
     sid = tt.sequence_id(person, task, rep)
     pkg_dir = root / sid
     ann = root / "annotations" / f"{sid}.json"
+    if (pkg_dir / "sequence.json").exists():
+        have = load_package(pkg_dir, check_videos=False).meta.cameras
+        if have and (have[0].width, have[0].height) != tuple(image_size):
+            raise ValueError(f"{pkg_dir} was simulated at {have[0].width}x{have[0].height}, not {image_size[0]}x{image_size[1]}: "
+                             "use another --out for another image size")
     if not (pkg_dir / "sequence.json").exists() or not ann.exists():
-        sim = tt.simulate_sequence(seed, person, task, rep, video=video)
+        sim = tt.simulate_sequence(seed, person, task, rep, video=video, image_size=image_size)
         if pkg_dir.exists():
             shutil.rmtree(pkg_dir)  # a half-written package of an interrupted run
         tt.write_sequence(sim, root, video=video)
@@ -110,13 +120,14 @@ def _variants(video_root: Path, det_root: Path, bare_root: Path, sid_dir: Path,
 
 def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple[str, ...] = tuple(tt.PERSONS),
         tasks: tuple[str, ...] = tt.TASKS, train_from: str = "same", objects_from: Optional[Path] = None,
-        fuse_views: bool = True) -> dict[str, Any]:
+        fuse_views: bool = True, image_size: tuple[int, int] = (tt.IMAGE_WIDTH, tt.IMAGE_HEIGHT)) -> dict[str, Any]:
     """``train_from="same"``: each condition's models are trained on the training sequences' observations of
     the same kind (rendered and detected like the test ones: what a user of the tool does); ``"exact"``: all
     conditions use the models trained on the simulator's exact observations.  ``objects_from``: see :func:`_variants`.
     ``fuse_views=False``: each camera's hand track as tracked (``actrec detect --no-fuse-views``)."""
     if train_from not in ("same", "exact"):
         raise ValueError(f"train_from must be 'same' or 'exact', got {train_from!r}")
+    image_size = tt.check_image_size(image_size)
     out = Path(out)
     if objects_from is not None:
         objects_from = Path(objects_from)
@@ -139,11 +150,11 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
             for task in tasks:
                 for rep in canon:
                     if train_from == "same":
-                        d = _simulated(seed, person, task, rep, video_root, video=True)
+                        d = _simulated(seed, person, task, rep, video_root, video=True, image_size=image_size)
                         kinds = _variants(video_root, det_root, bare_root, d, objects_from, fuse_views)
                         bar.advance()
                     else:
-                        d = _simulated(seed, person, task, rep, out / "train", video=False)
+                        d = _simulated(seed, person, task, rep, out / "train", video=False, image_size=image_size)
                         kinds = {c: load_package(d, check_videos=False) for c in CONDITIONS}
                     ann = read_annotations(d.parent / "annotations" / f"{d.name}.json", kinds["exact"].meta.frame_count)
                     for c in CONDITIONS:
@@ -151,7 +162,7 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
             models = {c: TabletopRecognizer.fit(train[c], camera=TRAIN_CAMERA, seed=seed) for c in CONDITIONS}
             for task in tasks:
                 for rep in reps:
-                    d = _simulated(seed, person, task, rep, video_root, video=True)
+                    d = _simulated(seed, person, task, rep, video_root, video=True, image_size=image_size)
                     kinds = _variants(video_root, det_root, bare_root, d, objects_from, fuse_views)
                     ann = read_annotations(video_root / "annotations" / f"{d.name}.json", kinds["exact"].meta.frame_count)
                     for cond, pkg in kinds.items():
@@ -162,7 +173,8 @@ def run(out: Path, seed: int = 1, reps: tuple[int, ...] = (4, 5), persons: tuple
         bar.close()
     report = {c: score_primitives(pairs[c]) for c in CONDITIONS}
     meta = {"seed": seed, "reps": list(reps), "persons": list(persons), "tasks": list(tasks), "train_from": train_from,
-            "wall_seconds": round(time.time() - t0, 1), "test_sequences": len(persons) * len(tasks) * len(reps), "fuse_views": fuse_views}
+            "wall_seconds": round(time.time() - t0, 1), "test_sequences": len(persons) * len(tasks) * len(reps), "fuse_views": fuse_views,
+            "image_size": list(image_size)}
     (out / f"video_recognition_{train_from}.json").write_text(json.dumps({"meta": meta, "reports": report}, indent=1) + "\n", encoding="utf-8")
     return {"meta": meta, "reports": report}
 
@@ -188,12 +200,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="an earlier run's DIR/detected: packages detected there keep those objects and only the hand is detected again")
     ap.add_argument("--no-fuse-views", action="store_true",
                     help="detect each camera's hand on its own (no correction across the calibrated views)")
+    ap.add_argument("--image-size", default="320x240", metavar="WxH", help="the cameras' image size (default Li et al.'s 320x240)")
     a = ap.parse_args(argv)
+    try:
+        w, _, h = a.image_size.lower().partition("x")
+        image_size = tt.check_image_size((int(w), int(h)))
+    except ValueError as e:
+        ap.error(f"--image-size {a.image_size!r}: {e}")
     unknown = sorted(set(a.persons) - set(tuple(tt.PERSONS))) + sorted(set(a.tasks) - set(tt.TASKS))
     if unknown:
         ap.error(f"unknown person(s)/task(s): {', '.join(unknown)} (persons: {', '.join(tuple(tt.PERSONS))}; tasks: {', '.join(tt.TASKS)})")
     res = run(Path(a.out), a.seed, tuple(a.reps), tuple(a.persons), tuple(a.tasks), a.train_from, a.objects_from,
-              fuse_views=not a.no_fuse_views)
+              fuse_views=not a.no_fuse_views, image_size=image_size)
     print(format_table(res))
     return 0
 
