@@ -187,7 +187,7 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
     rows = []
     for cam in pkg.meta.cameras:
         src = sources[cam.id]
-        ws, os_ = scales[cam.id], object_scales[cam.id]
+        ws, obj_ws = scales[cam.id], object_scales[cam.id]
         # the static scene behind the hand, learnt from frames spread over the whole video
         scene = median_scene([ws.frame(_read_frame(src, cam.id, f)) for f in scene_sample_frames(T)], AdaptiveSkinModel()) if T > 0 else None
         tracker = HandTracker(ws.width, ws.height, config, scene=scene)
@@ -202,9 +202,9 @@ def detect_tabletop(pkg: SequencePackage, sources: dict[str, VideoSource], *, co
                 xy[f] = obs.xy
             if presence is not None:
                 mask = tracker.hand_mask()
-                if mask is not None and os_ != ws:
-                    mask = cv2.resize(mask, (os_.width, os_.height), interpolation=cv2.INTER_NEAREST)
-                presence.step(frame if os_ == ws else os_.frame(native), mask)
+                if mask is not None and obj_ws != ws:
+                    mask = cv2.resize(mask, (obj_ws.width, obj_ws.height), interpolation=cv2.INTER_NEAREST)
+                presence.step(frame if obj_ws == ws else obj_ws.frame(native), mask)
             if progress is not None:
                 progress(1)
         tracker.finish()
