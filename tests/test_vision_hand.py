@@ -508,3 +508,22 @@ def test_video_recognition_can_keep_earlier_objects_and_detect_only_the_hand(tab
     assert bare.hand is None
     assert bare.objects is not None and len(bare.objects) == len(load_package(pkg_dir).objects)
     assert load_package(_without_observations(pkg_dir, tmp_path / "bare2")).objects is None
+
+
+def test_the_colour_of_a_short_lived_track_is_given_back():
+    """An orange arm-like thing (inside the prior's skin region) moves through the view for 14 frames and is
+    tracked, its colour bootstrapped; its track is lost within colour_trial_frames, so the model returns to the
+    prior and the real hand, arriving later, is found.  Without the trial (0 frames) the model stays orange."""
+    bg = textured_background(21)
+    path = hand_path(40)
+    frames = [draw_scene(bg, path[i], skin=(70, 120, 215), distractor_xy=None, noise_seed=i) for i in range(14)]
+    frames += [bg.copy() for _ in range(26)]
+    frames += [draw_scene(bg, path[i], distractor_xy=None, noise_seed=40 + i) for i in range(40)]
+    prior = AdaptiveSkinModel().mean
+    for trial, found in ((30, True), (0, False)):
+        tracker = HandTracker(W, H, HandTrackerConfig(colour_trial_frames=trial), scene=bg.astype(np.float32))
+        obs = [tracker.step(f) for f in frames]
+        assert obs[10].measured and np.hypot(*np.subtract(obs[10].xy, path[10])) < 4  # the orange arm was tracked
+        assert np.allclose(tracker.skin.mean, prior, atol=0.03) == found
+        hand = [o.xy is not None and np.hypot(*np.subtract(o.xy, path[i - 40])) < 4 for i, o in enumerate(obs) if i >= 50]
+        assert all(hand) == found and any(hand) == found

@@ -113,6 +113,7 @@ class HandTrackerConfig:
     adapt_every: int = 3  # frames between colour-model adaptations
     bootstrap_frames: int = 6  # after an acquisition, adapt every frame at bootstrap_rate ...
     bootstrap_rate: float = 0.4  # ... so the wide prior narrows onto this person's skin quickly
+    colour_trial_frames: int = 30  # a track lost within this many measured frames of its acquisition gives its colour back: the model returns to what it was before that bootstrap (it may have learnt clutter)
     adapt_after_steady: int = 4  # later, adapt only after this many consecutive tracked frames
     background_every: int = 45  # frames between background-histogram updates of the colour model
     elongation_min: float = 1.6  # a blob less elongated than this (axis ratio) is the hand alone
@@ -370,6 +371,7 @@ class HandTracker:
         self._since_loss = False
         self._prev_grey: Optional[np.ndarray] = None
         self.frames_tracked = 0  # measured frames since the (last) acquisition
+        self._colour_before: Optional[tuple] = None  # the skin model before the current track's bootstrap (colour_trial_frames)
         self._colour_hold: Optional[np.ndarray] = None  # where a still blob was acquired, until it moves
         self.steady = 0  # consecutive frames in state TRACKING
         self.track_area = 0.0  # running mean of the tracked blob's area (px)
@@ -595,6 +597,7 @@ class HandTracker:
         if chosen is None:
             return HandObservation(self.frame, TrackStatus.SEARCHING, None, False)
         self.kf = self._new_filter(chosen.xy)
+        self._colour_before = self.skin.colour_state()
         if len(chosen.history) >= 2:
             (f0, p0), (f1, p1) = chosen.history[-2], chosen.history[-1]
             self.kf.x[2:] = (p1 - p0) / max(f1 - f0, 1)
@@ -752,6 +755,10 @@ class HandTracker:
         self.coast += 1
         self._swap_votes = 0
         if self.coast > self.cfg.max_coast or not (-gate_px <= pred[0] <= self.width + gate_px and -gate_px <= pred[1] <= self.height + gate_px):
+            if self._colour_before is not None and self.frames_tracked < self.cfg.colour_trial_frames:
+                # a short-lived track may have been clutter: the colour learnt from it is not this person's skin
+                self.skin.restore_colour(self._colour_before)
+            self._colour_before = None
             self.kf = None
             self.status = TrackStatus.LOST
             self._since_loss = True

@@ -173,6 +173,17 @@ class AdaptiveSkinModel:
         self.cov = self._clamped((1 - a) * self.cov + a * c_obs)
         return True
 
+    def colour_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The skin Gaussian and its anchor, to return to with :meth:`restore_colour`."""
+        return self.mean.copy(), self.cov.copy(), None if self.anchor is None else self.anchor.copy()
+
+    def restore_colour(self, state: tuple[np.ndarray, np.ndarray, np.ndarray | None]) -> None:
+        """Return to a :meth:`colour_state` (the background histogram is kept); the lookup table is rebuilt."""
+        mean, cov, anchor = state
+        self.mean, self.cov = mean.copy(), cov.copy()
+        self.anchor = None if anchor is None else anchor.copy()
+        self._lut = None
+
     def adapt_background(self, bgr_image: np.ndarray, exclude_mask: np.ndarray | None = None, stride: int = 2) -> None:
         """Blend the (r, g) histogram of the pixels outside ``exclude_mask`` (the hand) into the background model."""
         img = bgr_image[::stride, ::stride].reshape(-1, 3)
