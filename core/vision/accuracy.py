@@ -5,6 +5,7 @@
     python -m core.vision.accuracy objects PERSON TASK REPETITION [--frames N] [--seed 4] [--sift-every 15] [--generic] [--no-fuse]
     python -m core.vision.accuracy objects-pool PERSON:TASK:REPETITION... [--seed 4] [--no-fuse]
     python -m core.vision.accuracy resolution PERSON TASK REPETITION --size WxH [--frames N] [--seed 4] [--native]
+    python -m core.vision.accuracy hand-dataset --detected DETECTED [--seed 1]
     python -m core.vision.accuracy limb  PERSON [--frames N] [--seed 5] [--from-truth] [--distance M]
     python -m core.vision.accuracy limb-dataset --data DATA --detected DETECTED
 
@@ -25,6 +26,13 @@ on a package rendered at another image size (MJPG videos and view templates, as 
 them): hand and object figures as above, with every pixel threshold and error given in pixels of
 a 320-px-wide image (so the figures compare across sizes), and the detection's wall time; with
 ``--native`` the videos are processed at their own size instead of the front end's working width.
+
+``hand-dataset``: the ``hand2d.csv`` of detected tabletop packages (e.g.
+``video_recognition``'s ``DIR/detected``) against the true hand centre of
+the simulated sequence (simulated again from its id, the seed and the
+package's image size), over all frames, hidden hands included: median error
+and share within 8 px, per sequence and pooled, in pixels of a
+320-px-wide image.
 
 ``limb``: renders the workcell sequence's three views, tracks the limb from
 the coarse initialisation (or, with ``--from-truth``, from the true first
@@ -346,6 +354,37 @@ def resolution_accuracy(person: str, task: str, repetition: int, size: tuple[int
             "detect_s": seconds, "frames_per_s": 4 * n / seconds}
 
 
+def hand_dataset_accuracy(detected: str, seed: int = 1) -> list[dict]:
+    """Per detected tabletop package under ``detected``: the hand against the simulator's truth (module docstring)."""
+    from pathlib import Path
+
+    from ..formats import load_package
+    from ..sim import tabletop as tt
+
+    rows = []
+    for d in sorted(Path(detected).glob("tabletop-*")):
+        if not (d / "sequence.json").exists():
+            continue
+        try:
+            _, person, task, rep = d.name.split("-")
+            rep_n = int(rep)
+        except ValueError:
+            continue  # not a simulator sequence id
+        pkg = load_package(d, check_videos=False)
+        if pkg.hand is None or not pkg.meta.cameras:
+            continue
+        size = (pkg.meta.cameras[0].width, pkg.meta.cameras[0].height)
+        sim = tt.simulate_sequence(seed, person, task, rep_n, video=False, image_size=size)
+        unit = size[0] / tt.IMAGE_WIDTH
+        errs = []
+        for cam in pkg.meta.camera_ids:
+            e = np.hypot(*(pkg.hand.for_camera(cam) - sim.hand_uv_true[cam]).T) / unit
+            errs.append(np.where(np.isfinite(e), e, np.inf))
+        e = np.concatenate(errs)
+        rows.append({"id": d.name, "frames": int(len(e)), "median_px": float(np.median(e)), "within_8px": float(np.mean(e <= 8.0)), "errors": e})
+    return rows
+
+
 def _parse_spec(ap: argparse.ArgumentParser, command: str, spec: str) -> tuple[str, str, int]:
     """``PERSON:TASK:REPETITION`` of the pooled commands."""
     try:
@@ -388,6 +427,9 @@ def main(argv=None) -> int:
     rz.add_argument("--native", action="store_true", help="process the videos at their own size, not the front end's working width")
     rz.add_argument("--object-width", type=int, default=None, help="recognise the objects at up to this width (default: the pipeline's)")
     rz.set_defaults(frames=75)
+    hd = sub.add_parser("hand-dataset", help="detected tabletop packages' hand2d.csv against the simulator's true hand")
+    hd.add_argument("--detected", required=True, help="a folder of detected packages (e.g. video_recognition's DIR/detected)")
+    hd.add_argument("--seed", type=int, default=1, help="the seed the sequences were simulated with")
     l = sub.add_parser("limb")
     l.add_argument("person")
     l.add_argument("--seed", type=int, default=5)
@@ -451,6 +493,14 @@ def main(argv=None) -> int:
               f"hand median {r['median_px']:.2f} px, kept {100 * r['kept']:.1f} % of {r['visible']} visible "
               f"(pixels of a 320-px-wide image); objects found within 5 px {100 * r['objects_found']:.1f} % of {r['object_frames']}; "
               f"detection {r['detect_s']:.1f} s ({r['frames_per_s']:.1f} camera-frames/s)")
+    elif a.what == "hand-dataset":
+        rows = hand_dataset_accuracy(a.detected, a.seed)
+        if not rows:
+            raise SystemExit(f"{a.detected}: no detected tabletop package with a hand2d.csv")
+        for r in rows:
+            print(f"{r['id']}: {r['frames']} camera-frames, median {r['median_px']:.2f} px, within 8 px {100 * r['within_8px']:.1f} %")
+        e = np.concatenate([r["errors"] for r in rows])
+        print(f"pooled over {len(rows)} packages, {len(e)} camera-frames: median {np.median(e):.2f} px, within 8 px {100 * np.mean(e <= 8):.1f} %")
     elif a.what == "limb-dataset":
         rows = limb_dataset_accuracy(a.data, a.detected)
         if not rows:
