@@ -333,3 +333,20 @@ def test_fusion_drops_a_single_view_look_alike_the_other_views_would_see():
     assert all((r.frame, r.camera, r.object) in kept for r in _one_box_per_placement(given) if r.object != "cup-9")
     with_it = fuse_camera_views(_one_box_per_placement(given), sim.cameras, drop_unconfirmed=False)
     assert any(r.object == "cup-9" for r in with_it)
+
+
+def test_a_wider_frame_is_upsampled_less_and_compared_at_320_px_detail():
+    """camera_recognizer for a 640-px-wide frame: SIFT upsampled 1.5x (3x at 320), NCC on frames softened to
+    the detail of a 320-px one; an NCC placement is unchanged by the softening, a bad sigma is an error."""
+    rng = np.random.default_rng(3)
+    tpl = cv2.resize(rng.integers(0, 255, (8, 6, 3), dtype=np.uint8), (24, 32), interpolation=cv2.INTER_CUBIC)
+    small, wide = camera_recognizer({"box": tpl}, {"box"}), camera_recognizer({"box": tpl}, {"box"}, image_width=640)
+    assert (small.upsample, small.ncc_sigma) == (3.0, 0.0)
+    assert wide.upsample == 1.5 and wide.ncc_sigma == pytest.approx(0.5 * math.sqrt(3.0))
+    frame = np.full((120, 160, 3), 128, np.uint8)
+    frame[40:72, 90:114] = tpl
+    for rec in (small, wide):
+        best = rec.search(rec.templates[0], frame)[0]
+        assert abs(best.x - 102.0) < 0.6 and abs(best.y - 56.0) < 0.6 and best.score > 0.95
+    with pytest.raises(ValueError, match="ncc_sigma"):
+        SiftObjectRecognizer({"box": tpl}, ncc_sigma=-1.0)

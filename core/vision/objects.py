@@ -157,11 +157,16 @@ def templates_for_camera(folder: Path, camera: str) -> tuple[dict[str, np.ndarra
 def camera_recognizer(templates: dict[str, np.ndarray], view_types: Iterable[str] = (),
                       generic: Optional[dict[str, np.ndarray]] = None, image_width: int = 320) -> "SiftObjectRecognizer":
     """The recogniser for one camera: a 320-px-wide frame upsampled 3x when it has view templates (12-40 px crops),
-    else 2x, a wider frame (``image_width``) proportionally less (never below 1x);
+    else 2x, a wider frame (``image_width``) proportionally less (never below 1x), its NCC comparisons at
+    the detail of a 320-px-wide frame;
     ``generic``: the generic templates, searched by SIFT as well for the types that have a view template."""
     view_types = set(view_types)
-    upsample = max(1.0, (3.0 if view_types else 2.0) * 320.0 / image_width)
-    return SiftObjectRecognizer(templates, view_types=view_types, upsample=upsample, sift_fallbacks=generic)
+    k = image_width / 320.0
+    upsample = max(1.0, (3.0 if view_types else 2.0) / k)
+    # the NCC thresholds are set at 320 px: a wider frame's NCC sees the detail of a 320-px one
+    # (the Gaussian that takes scale 1 to scale k, for pixels already blurred by about half a pixel)
+    ncc_sigma = 0.5 * math.sqrt(k * k - 1.0) if k > 1.0 else 0.0
+    return SiftObjectRecognizer(templates, view_types=view_types, upsample=upsample, sift_fallbacks=generic, ncc_sigma=ncc_sigma)
 
 
 def object_region(template: np.ndarray, tolerance: float = 6.0) -> tuple[np.ndarray, np.ndarray]:
@@ -229,6 +234,9 @@ class SiftObjectRecognizer:
         ratio: Lowe's ratio test threshold.
         ransac_px: RANSAC reprojection threshold in frame pixels.
         contrast_threshold: SIFT's contrast threshold (lower: more keypoints on small, blurred objects).
+        ncc_sigma: the NCC comparisons (placement, search, verification) see frame and templates
+            blurred by this Gaussian (px); SIFT sees them sharp.  A larger image's detail lowers the
+            NCC of a template cropped in another pose (the thresholds are set at 320 px width).
     """
 
     def __init__(self, templates: dict[str, np.ndarray], ratio: float = 0.85, min_inliers: int = 3,
@@ -238,11 +246,14 @@ class SiftObjectRecognizer:
                  view_scales: tuple[float, ...] = (0.8, 0.85, 0.9, 0.95, 1.0, 1.06, 1.12, 1.18, 1.25),
                  search_ncc: float = 0.5, refine_px: float = 4.0, overlap: float = 0.4, second_ratio: float = 0.9,
                  gain_range: tuple[float, float] = (0.7, 1.4), colour_tolerance: float = 0.15,
-                 sift_fallbacks: Optional[dict[str, np.ndarray]] = None):
+                 sift_fallbacks: Optional[dict[str, np.ndarray]] = None, ncc_sigma: float = 0.0):
         if not templates:
             raise ValueError("SIFT object recognition needs at least one template")
         if upsample < 1.0:
             raise ValueError(f"upsample must be at least 1, got {upsample}")
+        if ncc_sigma < 0:
+            raise ValueError(f"ncc_sigma must be >= 0, got {ncc_sigma}")
+        self.ncc_sigma = float(ncc_sigma)
         if not object_heights or min(object_heights) <= 0:
             raise ValueError(f"object_heights must be positive sizes in pixels, got {object_heights}")
         if not view_scales or min(view_scales) <= 0:
@@ -318,7 +329,7 @@ class SiftObjectRecognizer:
         type (``alternative=True``), for a caller that knows where objects
         already stand (:class:`ObjectPresenceTracker`).
         """
-        colour = _bgr(frame)
+        colour = self._soft(_bgr(frame))  # what the NCC comparisons see
         candidates: list[ObjectDetection2D] = []
         if self.fallbacks or any(len(t.keypoints) >= self.min_inliers for t in self.templates):
             up = self.upsample
@@ -356,15 +367,19 @@ class SiftObjectRecognizer:
 
     def search(self, tpl: ObjectTemplate, frame: np.ndarray, n: int = 1) -> list[ObjectDetection2D]:
         """The ``n`` best NCC peaks of a view template in a frame (see :meth:`_search`), best first."""
-        found = sorted(self._search(tpl, _bgr(frame)), key=lambda d: -d.score)
+        found = sorted(self._search(tpl, self._soft(_bgr(frame))), key=lambda d: -d.score)
         out: list[ObjectDetection2D] = []
         for d in found:
             if len(out) < n and not any(_box_overlap(d, o) > self.overlap for o in out):
                 out.append(d)
         return out
 
+    def _soft(self, img: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(img, (0, 0), self.ncc_sigma) if self.ncc_sigma > 0 else img
+
     def _ncc_map(self, scaled: np.ndarray, frame: np.ndarray) -> np.ndarray:
-        return cv2.matchTemplate(frame, scaled, cv2.TM_CCOEFF_NORMED)
+        """NCC of a template over a frame already passed through :meth:`_soft` (the template is softened here)."""
+        return cv2.matchTemplate(frame, self._soft(scaled), cv2.TM_CCOEFF_NORMED)
 
     def _peak_detection(self, tpl: ObjectTemplate, v: float, scaled: np.ndarray, r: np.ndarray, y: int, x: int,
                         offset: tuple[int, int], source: str, inliers: int = 0) -> ObjectDetection2D:
@@ -465,7 +480,7 @@ class SiftObjectRecognizer:
             return -1.0
         Ms = M.copy()
         Ms[:, 2] -= (x0, y0)
-        warped = cv2.warpAffine(tpl.image, Ms, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_AREA)
+        warped = self._soft(cv2.warpAffine(tpl.image, Ms, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_AREA))
         wm = cv2.warpAffine(tpl.mask, Ms, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_NEAREST) > 128
         if wm.sum() < 12:
             return -1.0
