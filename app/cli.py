@@ -55,14 +55,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.image_size is not None:
         if args.scenario != "tabletop":
             raise CliError("--image-size: only the tabletop cameras can be rendered at another size (the workcell rig is 640x480)")
-        from core.sim.tabletop import check_image_size
+        from core.sim.tabletop import parse_image_size
 
         try:
-            w, _, h = args.image_size.lower().partition("x")
-            extra["image_size"] = check_image_size((int(w), int(h)))
+            extra["image_size"] = parse_image_size(args.image_size)
         except ValueError as e:
-            raise CliError(f"--image-size {args.image_size!r}: {e}" if "image_size" in str(e) else
-                           f"--image-size must be WIDTHxHEIGHT, e.g. 640x480, got {args.image_size!r}") from None
+            raise CliError(f"--image-size {args.image_size!r}: {e}") from None
     written = simulate_dataset(out, seed=args.seed, video=not args.no_video, **extra)
     print(f"wrote {len(written)} {args.scenario} packages to {out} (ground truth in {out / 'annotations'})")
     return 0

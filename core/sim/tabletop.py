@@ -212,6 +212,18 @@ def table_i_cameras(focal_px: Optional[float] = None, image_size: tuple[int, int
     return cams
 
 
+def parse_image_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> ``(640, 480)``, checked by :func:`check_image_size`; ValueError naming the problem."""
+    w, sep, h = str(text).strip().lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        raise ValueError(f"image size must be WIDTHxHEIGHT, e.g. 640x480, got {text!r}") from None
+    if not sep:
+        raise ValueError(f"image size must be WIDTHxHEIGHT, e.g. 640x480, got {text!r}")
+    return check_image_size(size)
+
+
 def check_image_size(image_size: Sequence[int]) -> tuple[int, int]:
     """``(width, height)`` as ints; ValueError unless at least 64x48 and 4:3 (the cameras keep Table I's field of view)."""
     try:

@@ -482,11 +482,12 @@ def main(argv=None) -> int:
                       flush=True)
         print(f"pooled: found {100 * found / max(tot, 1):.1f} % of {tot} object-frames, false rows {false}, events on time {on_time}/{events}")
     elif a.what == "resolution":
+        from ..sim.tabletop import parse_image_size
+
         try:
-            w, _, h = a.size.lower().partition("x")
-            size = (int(w), int(h))
-        except ValueError:
-            ap.error(f"--size must be WIDTHxHEIGHT, got {a.size!r}")
+            size = parse_image_size(a.size)
+        except ValueError as e:
+            ap.error(f"--size: {e}")
         r = resolution_accuracy(a.person, a.task, a.repetition, size, a.seed, a.frames, a.native, a.object_width)
         how = " (native size)" if a.native else (f" (objects at up to {a.object_width} px)" if a.object_width else "")
         print(f"{r['width']}x{r['height']}, {r['frames']} frames x 4 cameras{how}: "

@@ -203,10 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--image-size", default="320x240", metavar="WxH", help="the cameras' image size (default Li et al.'s 320x240)")
     a = ap.parse_args(argv)
     try:
-        w, _, h = a.image_size.lower().partition("x")
-        image_size = tt.check_image_size((int(w), int(h)))
+        image_size = tt.parse_image_size(a.image_size)
     except ValueError as e:
-        ap.error(f"--image-size {a.image_size!r}: {e}")
+        ap.error(f"--image-size: {e}")
     unknown = sorted(set(a.persons) - set(tuple(tt.PERSONS))) + sorted(set(a.tasks) - set(tt.TASKS))
     if unknown:
         ap.error(f"unknown person(s)/task(s): {', '.join(unknown)} (persons: {', '.join(tuple(tt.PERSONS))}; tasks: {', '.join(tt.TASKS)})")
