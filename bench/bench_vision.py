@@ -42,10 +42,28 @@ def _rate(n: int, seconds: float) -> float:
     return n / seconds if seconds > 0 else float("inf")
 
 
+def _best_tracking_time(frames: list, scene: np.ndarray, width: int, height: int, repeat: int, prepare=None) -> float:
+    """Best of ``repeat`` runs of what the pipeline does per video: causal steps, backward pass, joint path
+    (``prepare``: applied to each frame inside the timing, e.g. the reduction to the working width)."""
+    from core.vision.hand_tracker import HandTracker
+
+    best = None
+    for _ in range(repeat):
+        tracker = HandTracker(width, height, scene=scene)
+        t0 = time.perf_counter()
+        for fr in frames:
+            tracker.step(fr if prepare is None else prepare(fr))
+        tracker.finish()
+        tracker.smoothed_track(len(frames))
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    return best
+
+
 def bench_hand(frames_n: int) -> None:
     from core.sim import tabletop as tt
     from core.sim.tabletop_render import VIDEO_QUALITY, render_frames
-    from core.vision.hand_tracker import HandTracker, scene_sample_frames
+    from core.vision.hand_tracker import scene_sample_frames
     from core.vision.objects import SiftObjectRecognizer, camera_recognizer
     from core.vision.skin import AdaptiveSkinModel, clean_mask, find_blobs, median_scene
     from core.sim.tabletop_render import template_image, view_templates
@@ -74,16 +92,7 @@ def bench_hand(frames_n: int) -> None:
     scene = median_scene([frames[i] for i in scene_sample_frames(n)], AdaptiveSkinModel())
     t_scene = time.perf_counter() - t0
 
-    best = None
-    for _ in range(3):
-        tracker = HandTracker(320, 240, scene=scene)
-        t0 = time.perf_counter()
-        for fr in frames:
-            tracker.step(fr)
-        tracker.finish()
-        tracker.smoothed_track(n)
-        dt = time.perf_counter() - t0
-        best = dt if best is None else min(best, dt)
+    best = _best_tracking_time(frames, scene, 320, 240, repeat=3)
 
     # the views correcting each other's hand, on the simulator's four tracks (the cost does not depend on the pixels)
     from core.vision.hand_views import fuse_hand_views
@@ -124,7 +133,7 @@ def bench_hand_640(frames_n: int) -> None:
     """Hand tracking of a 640x480 video: reduced to the working width first vs at its own size."""
     from core.sim import tabletop as tt
     from core.sim.tabletop_render import VIDEO_QUALITY, render_frames
-    from core.vision.hand_tracker import HandTracker, scene_sample_frames
+    from core.vision.hand_tracker import scene_sample_frames
     from core.vision.pipeline import WorkingScale
     from core.vision.skin import AdaptiveSkinModel, median_scene
 
@@ -138,17 +147,7 @@ def bench_hand_640(frames_n: int) -> None:
     rates = {}
     for name, ws in (("reduced to 320x240", WorkingScale.for_size(640, 480)), ("at its own size", WorkingScale.for_size(640, 480, None))):
         scene = median_scene([ws.frame(frames[i]) for i in scene_sample_frames(n)], AdaptiveSkinModel())
-        best = None
-        for _ in range(2):
-            tracker = HandTracker(ws.width, ws.height, scene=scene)
-            t0 = time.perf_counter()
-            for fr in frames:
-                tracker.step(ws.frame(fr))
-            tracker.finish()
-            tracker.smoothed_track(n)
-            dt = time.perf_counter() - t0
-            best = dt if best is None else min(best, dt)
-        rates[name] = _rate(n, best)
+        rates[name] = _rate(n, _best_tracking_time(frames, scene, ws.width, ws.height, repeat=2, prepare=ws.frame))
     print(f"hand tracking, 640x480 video, {n} frames, 1 thread (step + backward pass + joint path, best of 2):")
     for name, r in rates.items():
         print(f"  measured  {name:<22} {r:8.0f} frames/s")

@@ -59,6 +59,15 @@ def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
     return cv2.imdecode(enc, cv2.IMREAD_COLOR)
 
 
+def _hand_pixels_near(mask: np.ndarray, uv: np.ndarray, xx: np.ndarray, yy: np.ndarray, radius: float) -> int:
+    """Pixels of the renderer's noise-free hand mask within ``radius`` of the true centre (0 where it is unknown):
+    the visibility rule of the module docstring (``xx``, ``yy``: the image's ``np.ogrid``)."""
+    u, v = uv
+    if not np.isfinite(u):
+        return 0
+    return int(((((xx - u) ** 2 + (yy - v) ** 2) <= radius * radius) & (mask > 0)).sum())
+
+
 def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames: int = 10**9,
                   smooth: bool = True, fuse: bool = True) -> dict[str, dict[str, float]]:
     """Per camera: the tracked hand against the renderer's truth (see the module docstring).
@@ -92,8 +101,7 @@ def hand_accuracy(person: str, task: str, repetition: int, seed: int = 4, frames
             obs = tracker.step(frame)
             if obs.xy is not None:
                 est[f] = obs.xy
-            u, v = truth[f]
-            seen = int(((((xx - u) ** 2 + (yy - v) ** 2) <= 36) & (mask > 0)).sum()) if np.isfinite(u) else 0
+            seen = _hand_pixels_near(mask, truth[f], xx, yy, 6.0)
             visible[cam][f], clear[cam][f] = seen >= 10, seen >= 60
         tracker.finish()
         for f, xy in tracker.pop_revisions().items():
@@ -325,10 +333,7 @@ def resolution_accuracy(person: str, task: str, repetition: int, size: tuple[int
             with FrameWriter(pkg / cam.video, meta.fps, cam.width, cam.height, quality=VIDEO_QUALITY) as w:
                 for f, (frame, mask) in zip(range(n), render_frames(sim, cam.id, hand_mask=True)):
                     w.write(frame)
-                    u, v = truth[f]
-                    if np.isfinite(u):
-                        near = ((xx - u) ** 2 + (yy - v) ** 2) <= (6 * unit) ** 2
-                        visible[cam.id][f] = int((near & (mask > 0)).sum()) >= 10 * unit * unit
+                    visible[cam.id][f] = _hand_pixels_near(mask, truth[f], xx, yy, 6.0 * unit) >= 10 * unit * unit
         write_templates(pkg / "templates", sim.texture_seed, sim.cameras, sim.person)
         write_package(pkg, meta)
         t0 = time.perf_counter()
