@@ -38,6 +38,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..geometry import Camera
+from . import REFERENCE_WIDTH
 
 
 def _null_vectors(A: np.ndarray) -> np.ndarray:
@@ -66,7 +67,7 @@ def _reproject(cameras: Sequence[Camera], X: np.ndarray) -> np.ndarray:
 
 
 def fuse_hand_views(hand_xy: Mapping[str, np.ndarray], cameras: Mapping[str, Camera], *,
-                    tolerance_px: float = 6.0, min_agree: int = 3, reference_width: int = 320) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+                    tolerance_px: float = 6.0, min_agree: int = 3, reference_width: int = REFERENCE_WIDTH) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Correct each view's hand track by the others' (multi-view consistency of one 3D hand point per frame).
 
     ``hand_xy``: camera -> (T, 2) pixels, NaN where that view has no hand;

@@ -51,6 +51,7 @@ import cv2
 import numpy as np
 
 from ..formats import ObjectRow
+from . import REFERENCE_WIDTH
 
 
 @dataclass
@@ -155,13 +156,13 @@ def templates_for_camera(folder: Path, camera: str) -> tuple[dict[str, np.ndarra
 
 
 def camera_recognizer(templates: dict[str, np.ndarray], view_types: Iterable[str] = (),
-                      generic: Optional[dict[str, np.ndarray]] = None, image_width: int = 320) -> "SiftObjectRecognizer":
+                      generic: Optional[dict[str, np.ndarray]] = None, image_width: int = REFERENCE_WIDTH) -> "SiftObjectRecognizer":
     """The recogniser for one camera: a 320-px-wide frame upsampled 3x when it has view templates (12-40 px crops),
     else 2x, a wider frame (``image_width``) proportionally less (never below 1x), its NCC comparisons at
     the detail of a 320-px-wide frame;
     ``generic``: the generic templates, searched by SIFT as well for the types that have a view template."""
     view_types = set(view_types)
-    k = image_width / 320.0
+    k = image_width / float(REFERENCE_WIDTH)
     upsample = max(1.0, (3.0 if view_types else 2.0) / k)
     # the NCC thresholds are set at 320 px: a wider frame's NCC sees the detail of a 320-px one
     # (the Gaussian that takes scale 1 to scale k, for pixels already blurred by about half a pixel)

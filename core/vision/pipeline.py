@@ -33,6 +33,7 @@ import numpy as np
 from ..formats import FormatError, HandTable, LimbTable, ObjectRow, ObjectTable, SequencePackage, open_package, write_package
 from ..geometry import Camera
 from ..video import VideoError, VideoSource, open_video
+from . import REFERENCE_WIDTH
 from .hand_tracker import HandTracker, HandTrackerConfig, scene_sample_frames
 from .hand_views import fuse_hand_views
 from .objects import ObjectPresenceTracker, camera_recognizer, load_templates, scene_objects, templates_for_camera
@@ -44,7 +45,7 @@ OBJECT_SIFT_EVERY = 15
 #: the image width the tabletop front end works at: its pixel parameters (blob sizes, gates, motion
 #: scales, the objects' SIFT upsampling) are set for Li et al.'s 320x240 cameras, so a larger video
 #: is reduced to this width and the results are mapped back to its pixels
-WORK_WIDTH = 320
+WORK_WIDTH = REFERENCE_WIDTH
 #: the widest image the objects are recognised at: SIFT and the presence checks gain from the detail of a
 #: larger video (its upsampling shrinks to match), up to this width
 OBJECT_WIDTH = 640
