@@ -183,8 +183,15 @@ class LimbFitConfig:
     distractor_pad_px: int = 4  # a distractor's blob grown by this when blanked (its soft rim)
 
 
+def _sum3(x: np.ndarray) -> np.ndarray:
+    """The sum over a last axis of three channels, as ``x.sum(-1)`` adds them (a reduction over a
+    length-3 axis is several times slower in numpy than the two additions)."""
+    return x[..., 0] + x[..., 1] + x[..., 2]
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+    # the sum written out: linalg.norm's own overhead dominates on these small arrays (same arithmetic)
+    return v / np.maximum(np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True)), 1e-12)
 
 
 @dataclass
@@ -329,7 +336,10 @@ def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
     X = a[:, :, None, :] + t[None, None, :, None] * (b - a)[:, :, None, :]
     r = (ra[:, None] + t[None, :] * (rb - ra)[:, None])[None, :, :, None]
     axis = _unit(b - a)[:, :, None, :]
-    w = _unit(np.cross(np.broadcast_to(axis, X.shape), X - cam.centre))
+    view = X - cam.centre
+    ax, ay, az = axis[..., 0], axis[..., 1], axis[..., 2]
+    vx, vy, vz = view[..., 0], view[..., 1], view[..., 2]
+    w = _unit(np.stack([ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx], -1))  # axis x view (np.cross is slow on small arrays)
     pts = np.stack([X + f * r * w for f in fractions], axis=3)
     return _project(_projector(cam), pts)[0].reshape(K, -1, 2)
 
@@ -337,7 +347,8 @@ def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
 def _sample(img: np.ndarray, xy: np.ndarray, outside: float = np.nan) -> np.ndarray:
     """Bilinear values of a one-channel float32 image at float pixel positions (..., 2)."""
     shape = xy.shape[:-1]
-    flat = np.nan_to_num(xy.reshape(-1, 2), nan=-1e4).astype(np.float32)
+    flat = xy.reshape(-1, 2).astype(np.float32)
+    flat[~np.isfinite(flat)] = -1e4  # outside the image (nan_to_num is slow on small arrays)
     vals = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=outside)
     return vals.reshape(shape)
 
@@ -411,8 +422,8 @@ def frame_gain(img: np.ndarray, reference: np.ndarray, grid: np.ndarray) -> floa
     The limb covers a few per cent of the image, so the median follows the
     lighting of the background and not the limb.
     """
-    a = img.reshape(-1, 3)[grid].astype(np.float32).sum(1)
-    b = reference.reshape(-1, 3)[grid].astype(np.float32).sum(1)
+    a = _sum3(img.reshape(-1, 3)[grid].astype(np.float32))
+    b = _sum3(reference.reshape(-1, 3)[grid].astype(np.float32))
     ok = b > 60
     if ok.sum() < 50:
         return 1.0
@@ -509,9 +520,9 @@ class LimbEvidence:
         gB = np.float32(self.gains[view]) * B[y0:y1, x0:x1]
         d = I - gB
         s2 = np.float32(cfg.noise_sigma**2) + (np.float32(cfg.background_rel_sigma) * gB) ** 2
-        l_bg = -0.5 * (d * d / s2).sum(-1) - 0.5 * np.log(s2).sum(-1) - np.float32(1.5 * math.log(2 * math.pi))
+        l_bg = -0.5 * _sum3(d * d / s2) - 0.5 * _sum3(np.log(s2)) - np.float32(1.5 * math.log(2 * math.pi))
         # what the median does not explain (the moving body, a changed background) still has the scene's colours
-        S = np.maximum(I.sum(-1), 1.0)
+        S = np.maximum(_sum3(I), 1.0)
         hist = self.scene_colours[view]
         bins = hist.shape[0]
         ri = np.clip((I[..., 2] / S * bins).astype(np.int32), 0, bins - 1)
@@ -608,7 +619,8 @@ def colour_edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, sea
     k = np.arange(-R - window + 1, R + window + 1)
     xy = uv[:, None, :] + k[None, :, None] * normal[:, None, :]
     P, S = xy.shape[:2]
-    flat = np.nan_to_num(xy.reshape(-1, 2), nan=-1e4).astype(np.float32)
+    flat = xy.reshape(-1, 2).astype(np.float32)
+    flat[~np.isfinite(flat)] = -1e4
     prof = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                      borderValue=(np.nan, np.nan, np.nan)).reshape(P, S, 3)
     valid_pt = np.all(np.isfinite(prof), axis=(1, 2))
@@ -624,7 +636,7 @@ def colour_edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, sea
     m_out = (c1[:, j + 1 + window] - c1[:, j + 1]) / window
     v_in = np.maximum((c2[:, j + 1] - c2[:, j + 1 - window]) / window - m_in**2, 0.0)
     v_out = np.maximum((c2[:, j + 1 + window] - c2[:, j + 1]) / window - m_out**2, 0.0)
-    fisher = np.sum((m_in - m_out) ** 2 / (v_in + v_out + noise_sigma**2), axis=2)
+    fisher = _sum3((m_in - m_out) ** 2 / (v_in + v_out + noise_sigma**2))
     best = np.argmax(fisher, axis=1)
     rows = np.arange(P)
     top = fisher[rows, best]
@@ -770,7 +782,8 @@ class LimbFitter:
                 wts.append(huber * weight[ok])
             if not rows:
                 break
-            J = np.nan_to_num(np.concatenate(rows))
+            J = np.concatenate(rows)
+            J[~np.isfinite(J)] = 0.0
             r = np.concatenate(res)
             w = np.concatenate(wts)
             A = (J * w[:, None]).T @ J
