@@ -251,6 +251,18 @@ def test_ablation_command_scores_one_setting(tabletop_small, tmp_path):
     assert stop.value.code == 2
 
 
+def test_ablation_over_several_seeds_reports_mean_and_range():
+    from core.tabletop.ablation import summarise_seeds
+
+    runs = [{"seed": s, "per": per, "S": 0, "I": i, "D": d, "per_primitive": {"take cup": tc, "water plant": wp}}
+            for s, per, i, d, tc, wp in ((1, 16.2, 90, 132, 0.3, 70.8), (2, 17.2, 107, 123, 0.3, 77.1), (3, 15.0, 80, 125, 1.0, 60.0))]
+    out = summarise_seeds(runs)
+    assert out["seeds"] == [1, 2, 3]
+    assert out["per"] == {"mean": pytest.approx(16.13, abs=0.01), "min": 15.0, "max": 17.2}
+    assert out["I"]["min"] == 80 and out["D"]["max"] == 132
+    assert out["per_primitive"]["water plant"]["max"] == 77.1
+
+
 def test_a_package_at_another_frame_rate_is_resampled_to_the_models(model, samples, tmp_path):
     """A 30 fps recording read by a 15 fps model: resampled to 15 fps, detections stamped in its own frames."""
     from core.retime import retime_package

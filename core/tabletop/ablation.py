@@ -1,6 +1,6 @@
 """One ablation of the tabletop recogniser on the experiment's protocol: primitive PER only.
 
-``python -m core.tabletop.ablation DATA [--cameras cam1,cam3] [--person p1] [--train k=v ...] [--param k=v ...] [--seed 1]``
+``python -m core.tabletop.ablation DATA [--cameras cam1,cam3] [--person p1] [--train k=v ...] [--param k=v ...] [--seed 1 [2 ...]]``
 
 DATA is a simulated tabletop dataset (``actrec simulate tabletop`` or the
 folder an experiment wrote).  As in ``actrec experiment tabletop`` (Li et
@@ -12,6 +12,11 @@ overall PER, S/I/D and the PER per primitive.  The task layer and the
 report files are left out, so a setting is compared in a fraction of the
 experiment's time; the numbers in docs/tabletop.md that name this command
 come from it.
+
+With several ``--seed`` values (each seeds the training's k-means and
+calibration and the particle filter) it prints one line per seed and a
+last line with the mean and the range of each figure: how far a figure
+moves by chance, which a single run cannot tell.
 """
 
 from __future__ import annotations
@@ -69,13 +74,30 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cameras", help="comma-separated test cameras (default: all)")
     ap.add_argument("--train", action="append", default=[], help="training parameter k=v")
     ap.add_argument("--param", action="append", default=[], help="run parameter k=v")
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seed", type=int, nargs="+", default=[1], help="one or more seeds (several: a summary line follows)")
     a = ap.parse_args(argv)
+    runs = []
     try:
-        out = run_ablation(a.data, a.cameras.split(",") if a.cameras else None, a.person, _kv(a.train), _kv(a.param), a.seed)
+        for seed in a.seed:
+            runs.append(run_ablation(a.data, a.cameras.split(",") if a.cameras else None, a.person, _kv(a.train), _kv(a.param), seed))
+            print(json.dumps(runs[-1]), flush=True)
     except ValueError as exc:
         ap.exit(2, f"error: {exc}\n")
-    print(json.dumps(out))
+    if len(runs) > 1:
+        print(json.dumps(summarise_seeds(runs)))
+
+
+def summarise_seeds(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean and range over seeds of the overall PER, S/I/D and each primitive's PER."""
+    def stats(values: list[float]) -> dict[str, float]:
+        return {"mean": round(sum(values) / len(values), 2), "min": min(values), "max": max(values)}
+    prims = sorted({k for r in runs for k in r["per_primitive"]})
+    return {
+        "seeds": [r["seed"] for r in runs],
+        "per": stats([r["per"] for r in runs]),
+        **{k: stats([r[k] for r in runs]) for k in ("S", "I", "D")},
+        "per_primitive": {k: stats([r["per_primitive"][k] for r in runs if k in r["per_primitive"]]) for k in prims},
+    }
 
 
 if __name__ == "__main__":
