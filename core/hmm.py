@@ -364,6 +364,7 @@ class TiedMixtureHMMSet:
         update_codebook: bool = True,
         mixture_prior: float = 0.0,
         seed: int = 0,
+        codebook_restarts: int = 1,
     ) -> tuple["TiedMixtureHMMSet", FitReport]:
         """Train one left-right HMM per name on its labeled segments, jointly with a tied codebook.
 
@@ -440,7 +441,7 @@ class TiedMixtureHMMSet:
         K = int(min(n_codebook, len(np.unique(all_x, axis=0))))
         if K < 1:
             raise ValueError("no training frames")
-        means, variances = _kmeans_codebook(all_x, K, rng, var_floor)
+        means, variances = _kmeans_codebook(all_x, K, rng, var_floor, restarts=codebook_restarts)
 
         masks = {n: left_right_masks(states[n], max_jump) for n in names}
         models: dict[str, LeftRightHMM] = {}
@@ -671,10 +672,31 @@ def _normalise_rows(m: np.ndarray) -> np.ndarray:
     return m / np.where(s > 0, s, 1.0)
 
 
-def _kmeans_codebook(x: np.ndarray, K: int, rng: np.random.Generator, var_floor: np.ndarray, n_iter: int = 25) -> tuple[np.ndarray, np.ndarray]:
-    """k-means++ seeding and Lloyd iterations on standardised data; returns (means, variances)."""
+def _kmeans_codebook(x: np.ndarray, K: int, rng: np.random.Generator, var_floor: np.ndarray, n_iter: int = 25,
+                     restarts: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """k-means++ seeding and Lloyd iterations on standardised data; returns (means, variances).
+
+    ``restarts`` > 1: that many seedings, the one with the smallest within-cluster
+    sum of squares wins (k-means' usual guard against a poor seeding)."""
     scale = np.sqrt(np.maximum(x.var(axis=0), 1e-12))
     z = x / scale
+    best = None
+    for _ in range(max(1, restarts)):
+        C, lab = _lloyd(z, K, rng, n_iter)
+        inertia = float(np.sum((z - C[lab]) ** 2))
+        if best is None or inertia < best[0]:
+            best = (inertia, C, lab)
+    _, C, lab = best
+    means = C * scale
+    variances = np.empty_like(means)
+    for k in range(K):
+        sel = lab == k
+        variances[k] = x[sel].var(axis=0) if sel.sum() > 1 else var_floor
+    return means, np.maximum(variances, var_floor)
+
+
+def _lloyd(z: np.ndarray, K: int, rng: np.random.Generator, n_iter: int) -> tuple[np.ndarray, np.ndarray]:
+    """One k-means++ seeding and Lloyd's iterations: centres (K, D) and each frame's cluster."""
     n = z.shape[0]
     centres = [z[rng.integers(n)]]
     d2 = np.sum((z - centres[0]) ** 2, axis=1)
@@ -696,13 +718,7 @@ def _kmeans_codebook(x: np.ndarray, K: int, rng: np.random.Generator, var_floor:
             break
         C = newC
     dist = np.sum((z[:, None, :] - C[None]) ** 2, axis=2)
-    lab = np.argmin(dist, axis=1)
-    means = C * scale
-    variances = np.empty_like(means)
-    for k in range(K):
-        sel = lab == k
-        variances[k] = x[sel].var(axis=0) if sel.sum() > 1 else var_floor
-    return means, np.maximum(variances, var_floor)
+    return C, np.argmin(dist, axis=1)
 
 
 def _segmental_init(segs, S, masks, means, variances, n_symbols, weight_floor, symbol_floor) -> LeftRightHMM:

@@ -88,6 +88,7 @@ class TrainParams:
     context_variants: bool = True
     min_variant_examples: int = 3
     n_codebook: int = 16
+    codebook_restarts: int = 1  # k-means seedings of the tied codebook; the tightest wins
     mixture_prior: float = 30.0  # pseudo-frames of a Dirichlet prior on each state's weights, centred on its model's pooled weights
     frames_per_state: float = 3.0
     min_states: int = 2
@@ -498,7 +499,8 @@ class TabletopRecognizer(Recognizer):
             sequences[BACKGROUND] = data.background
             n_states[BACKGROUND] = tp.background_states
         hmms, report = TiedMixtureHMMSet.fit(sequences, n_states=n_states, n_codebook=tp.n_codebook, n_symbols=n_observation_symbols(tp.presence_symbol, tp.carry_symbol),
-                                            max_jump=tp.max_jump, n_iter=tp.n_iter, mixture_prior=tp.mixture_prior, seed=tp.seed)
+                                            max_jump=tp.max_jump, n_iter=tp.n_iter, mixture_prior=tp.mixture_prior, seed=tp.seed,
+                                            codebook_restarts=tp.codebook_restarts)
         object_primitives: dict[str, list[str]] = {}
         for name in data.primitives:
             object_primitives.setdefault(split_symbol(name)[1], []).append(name)
