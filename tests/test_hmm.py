@@ -199,3 +199,24 @@ def test_mixture_prior_pulls_state_weights_towards_the_models_pooled_weights():
     np.testing.assert_allclose(c.sum(axis=1), 1.0)
     with pytest.raises(ValueError, match="mixture_prior"):
         TiedMixtureHMMSet.fit(seqs, mixture_prior=-1.0, **kw)
+
+
+def test_codebook_restarts_keep_the_tightest_clustering():
+    """Several k-means++ seedings: the codebook with the smallest within-cluster spread wins (never worse than one)."""
+    from core.hmm import _kmeans_codebook
+
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(-5, 5, size=(6, 2))
+    x = np.concatenate([c + 0.3 * rng.standard_normal((40, 2)) for c in centres])
+    floor = np.full(2, 1e-4)
+
+    def spread(means: np.ndarray) -> float:
+        return float(np.sum(np.min(((x[:, None, :] - means[None]) ** 2).sum(-1), axis=1)))
+
+    one = [spread(_kmeans_codebook(x, 6, np.random.default_rng(s), floor)[0]) for s in range(6)]
+    many = [spread(_kmeans_codebook(x, 6, np.random.default_rng(s), floor, restarts=6)[0]) for s in range(6)]
+    assert all(m <= o + 1e-9 for m, o in zip(many, one))  # each run's first seeding is the single run's
+    # one restart is the plain seeding, draw for draw
+    a = _kmeans_codebook(x, 6, np.random.default_rng(1), floor)
+    b = _kmeans_codebook(x, 6, np.random.default_rng(1), floor, restarts=1)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
