@@ -189,6 +189,20 @@ def _sum3(x: np.ndarray) -> np.ndarray:
     return x[..., 0] + x[..., 1] + x[..., 2]
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis, with broadcasting (the arithmetic of np.cross, which is slow on small arrays)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], -1)
+
+
+def _remap_coords(xy: np.ndarray) -> np.ndarray:
+    """Pixel positions (..., 2) as the float32 (n, 2) map cv2.remap reads; NaN or infinite ones fall outside the image."""
+    flat = xy.reshape(-1, 2).astype(np.float32)
+    flat[~np.isfinite(flat)] = -1e4  # (nan_to_num is slow on small arrays)
+    return flat
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     # the sum written out: linalg.norm's own overhead dominates on these small arrays (same arithmetic)
     return v / np.maximum(np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True)), 1e-12)
@@ -263,10 +277,7 @@ def contour_points_views(model: LimbModel, poses: np.ndarray, cams: Sequence[Cam
     r = radius_scale * (ra[:, None] + t[None, :] * (rb - ra)[:, None])[None, :, :, None]  # (1, C, n, 1)
     axis = np.broadcast_to(_unit(b - a)[:, :, None, :], X.shape)
     view = X[None] - centres[:, None, None, None, :]  # (V, K, C, n, 3)
-    # w = axis x view, written out (np.cross is slow on small arrays)
-    ax, ay, az = axis[..., 0], axis[..., 1], axis[..., 2]
-    vx, vy, vz = view[..., 0], view[..., 1], view[..., 2]
-    w = _unit(np.stack([ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx], -1))
+    w = _unit(_cross(axis, view))
     E, W, H = poses[:, 0], poses[:, 1], poses[:, 2]
     tip = W + TIP_FRACTION * (H - W)
     side = np.stack([X[None] + r * w, X[None] - r * w], axis=4).reshape(V, K, -1, 3)
@@ -290,9 +301,7 @@ def contour_points_views(model: LimbModel, poses: np.ndarray, cams: Sequence[Cam
     grad = (Pm[:, None, :2, :3] - pE[..., None] * Pm[:, None, 2:3, :3]) / wE[..., None, None]  # (V, K, 2, 3)
     away = -np.einsum("vki,vkij->vkj", u_img, grad)
     away = _unit(away - np.sum(away * fdir, -1, keepdims=True) * fdir)
-    fx, fy, fz = fdir[..., 0], fdir[..., 1], fdir[..., 2]
-    wx, wy, wz = away[..., 0], away[..., 1], away[..., 2]
-    side_dir = np.stack([fy * wz - fz * wy, fz * wx - fx * wz, fx * wy - fy * wx], -1)
+    side_dir = _cross(fdir, away)
     r_elbow = radius_scale * model.cones[0][4]
     ang = np.array([-0.87, 0.0, 0.87])  # +-50 deg on the rim
     cap = E[None, :, None] + r_elbow * (np.cos(ang)[:, None] * away[:, :, None] + np.sin(ang)[:, None] * side_dir[:, :, None])
@@ -315,10 +324,7 @@ def silhouette_quads(model: LimbModel, poses: np.ndarray, cams: Sequence[Camera]
     quads = []
     for end, r in ((a, ra), (b, np.maximum(rb, 1e-4))):
         view = end[None] - centres[:, None, None, :]  # (V, K, C, 3)
-        ax = np.broadcast_to(axis[None], view.shape)
-        w = _unit(np.stack([ax[..., 1] * view[..., 2] - ax[..., 2] * view[..., 1],
-                            ax[..., 2] * view[..., 0] - ax[..., 0] * view[..., 2],
-                            ax[..., 0] * view[..., 1] - ax[..., 1] * view[..., 0]], -1))
+        w = _unit(_cross(axis[None], view))
         quads.append(end[None] + r[None, None, :, None] * w)
         quads.append(end[None] - r[None, None, :, None] * w)
     pts = np.stack([quads[0], quads[2], quads[3], quads[1]], axis=3)  # (V, K, C, 4, 3): a+, b+, b-, a-
@@ -336,10 +342,7 @@ def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
     X = a[:, :, None, :] + t[None, None, :, None] * (b - a)[:, :, None, :]
     r = (ra[:, None] + t[None, :] * (rb - ra)[:, None])[None, :, :, None]
     axis = _unit(b - a)[:, :, None, :]
-    view = X - cam.centre
-    ax, ay, az = axis[..., 0], axis[..., 1], axis[..., 2]
-    vx, vy, vz = view[..., 0], view[..., 1], view[..., 2]
-    w = _unit(np.stack([ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx], -1))  # axis x view (np.cross is slow on small arrays)
+    w = _unit(_cross(axis, X - cam.centre))
     pts = np.stack([X + f * r * w for f in fractions], axis=3)
     return _project(_projector(cam), pts)[0].reshape(K, -1, 2)
 
@@ -347,8 +350,7 @@ def region_points(model: LimbModel, poses: np.ndarray, cam: Camera, n: int = 4,
 def _sample(img: np.ndarray, xy: np.ndarray, outside: float = np.nan) -> np.ndarray:
     """Bilinear values of a one-channel float32 image at float pixel positions (..., 2)."""
     shape = xy.shape[:-1]
-    flat = xy.reshape(-1, 2).astype(np.float32)
-    flat[~np.isfinite(flat)] = -1e4  # outside the image (nan_to_num is slow on small arrays)
+    flat = _remap_coords(xy)
     vals = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=outside)
     return vals.reshape(shape)
 
@@ -619,8 +621,7 @@ def colour_edge_offsets(img: np.ndarray, uv: np.ndarray, normal: np.ndarray, sea
     k = np.arange(-R - window + 1, R + window + 1)
     xy = uv[:, None, :] + k[None, :, None] * normal[:, None, :]
     P, S = xy.shape[:2]
-    flat = xy.reshape(-1, 2).astype(np.float32)
-    flat[~np.isfinite(flat)] = -1e4
+    flat = _remap_coords(xy)
     prof = cv2.remap(img, flat[:, 0:1], flat[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                      borderValue=(np.nan, np.nan, np.nan)).reshape(P, S, 3)
     valid_pt = np.all(np.isfinite(prof), axis=(1, 2))
