@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.hmm import TiedMixtureHMMSet
-from core.tabletop.spotting import FilterParams, LoopParticleFilter, ParticleFilter, SpotterTables, systematic_resample
+from core.tabletop.spotting import FilterParams, LoopParticleFilter, ParticleFilter, SpotterTables, cumulative_band, systematic_resample
 
 
 def _segment(kind: str, T: int, rng, scale: float = 1.0, noise: float = 0.02):
@@ -133,6 +133,27 @@ def test_systematic_resampling_proportions():
     idx = systematic_resample(w, 1000, np.random.default_rng(0))
     counts = np.bincount(idx, minlength=3) / 1000
     assert np.allclose(counts, w, atol=0.002)
+
+
+def test_band_draws_equal_plain_inverse_cdf_draws():
+    # the filter draws states from each row's few distinct cumulative values; a plain inverse-CDF draw
+    # counts every column at or below u: the same index for every u in [0, 1), ties on a value included
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        R, K = int(rng.integers(1, 10)), int(rng.integers(1, 10))
+        p = rng.random((R, K)) * (rng.random((R, K)) < 0.5)
+        p[np.arange(R), rng.integers(0, K, R)] += 0.1
+        cum = np.cumsum(p / p.sum(axis=1, keepdims=True), axis=1)
+        if trial % 2:
+            cum[:, -1] = 1.0
+        rows, u = rng.integers(0, R, 400), rng.random(400)
+        u[:100] = cum[rows[:100], rng.integers(0, K, 100)]
+        u = np.where(u < 1.0, u, 0.5)
+        plain = np.minimum((u[:, None] >= cum[rows]).sum(axis=1), K - 1)
+        assert np.array_equal(cumulative_band(cum).draw(rows, u), plain)
+    left_right = np.array([[0.7, 1.0, 1.0, 1.0], [0.0, 0.6, 1.0 - 1e-16, 1.0], [0.0, 0.0, 0.0, 1.0]])
+    band = cumulative_band(left_right)
+    assert len(band.values) == 2  # at most two values to compare per particle, whatever the state count
 
 
 def test_filter_parameters_are_checked(hmms):

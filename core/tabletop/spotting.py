@@ -73,6 +73,9 @@ class SpotterTables:
         self.flat_cum_trans = self.cum_trans.reshape(P * S, S)
         self.flat_cum_trans_t = np.ascontiguousarray(self.flat_cum_trans.T)  # (S, P*S): draws reduce over the short leading axis
         self.flat_cum_start = self.cum_start
+        # the same draws from the few distinct cumulative values of each row (a left-right row has at most two)
+        self.trans_band = cumulative_band(self.flat_cum_trans)
+        self.start_band = cumulative_band(self.cum_start)
         self.flat_endprob = self.endprob.reshape(P * S)
         self.flat_finalprob = self.finalprob.reshape(P * S)
         self.flat_mean = self.mean.reshape(P * S, D)
@@ -85,6 +88,8 @@ class SpotterTables:
             self.cb_mean_inv_var = self.codebook_means * self.cb_inv_var
             self.cb_mean2_inv_var = self.codebook_means**2 * self.cb_inv_var
             self.cb_log_norm = -0.5 * np.log(self.codebook_vars).sum(axis=1)
+            self.cb_weights32 = np.empty((len(self.codebook_means), 2 * D + 1), dtype=np.float32)  # scratch of log_likelihood
+            self.cb_weights32[:, D : 2 * D] = -0.5 * self.cb_mean2_inv_var
 
     @classmethod
     def build(cls, hmms: TiedMixtureHMMSet, names: Sequence[str], reports: Optional[Sequence[bool]] = None) -> "SpotterTables":
@@ -164,9 +169,44 @@ class FilterParams:
             raise ValueError(f"start_spread and restart_spread must be in [0, 1], got {self.start_spread}, {self.restart_spread}")
 
 
-def _categorical(cum_rows: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Vectorised inverse-CDF draw: row i of ``cum_rows`` (n, K) with uniform ``u[i]`` -> index."""
-    return np.minimum(np.sum(u[:, None] >= cum_rows, axis=1), cum_rows.shape[1] - 1)
+@dataclass(frozen=True)
+class CumulativeBand:
+    """Rows of cumulative distributions (R, K) reduced to what an inverse-CDF draw reads.
+
+    A draw with uniform ``u`` in [0, 1) counts the columns whose cumulative
+    value is <= u.  Columns at 0 always count (``lead``), columns at >= 1
+    never do; the others are kept as each row's distinct values (``values``,
+    (W, R), padded with 2) and how many columns hold each (``counts``).  A
+    left-right HMM's row has at most two such values whatever its length, so
+    a draw compares W instead of K numbers per particle, with the same result
+    (``u`` < 1 as a uniform draw is).
+    """
+
+    lead: np.ndarray  # (R,)
+    values: tuple[np.ndarray, ...]  # W arrays (R,), 2 where a row has fewer distinct values
+    counts: tuple[np.ndarray, ...]  # W arrays (R,)
+    size: int  # K
+
+    def draw(self, rows: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The index drawn for each (row, uniform) pair: ``min(#{c: cum[row, c] <= u}, K - 1)``."""
+        q = self.lead[rows]
+        for values, counts in zip(self.values, self.counts):
+            q += (u >= values[rows]) * counts[rows]
+        return np.minimum(q, self.size - 1, out=q)
+
+
+def cumulative_band(cum_rows: np.ndarray) -> CumulativeBand:
+    """The :class:`CumulativeBand` of cumulative rows (R, K) (each non-decreasing, as from ``np.cumsum``)."""
+    R, K = cum_rows.shape
+    lead = np.sum(cum_rows <= 0.0, axis=1).astype(np.int64)
+    inner = [np.unique(r[(r > 0.0) & (r < 1.0)], return_counts=True) for r in cum_rows]
+    W = max((len(v) for v, _ in inner), default=0)
+    values = np.full((W, R), 2.0)
+    counts = np.zeros((W, R), dtype=np.int64)
+    for i, (v, c) in enumerate(inner):
+        values[: len(v), i] = v
+        counts[: len(c), i] = c
+    return CumulativeBand(lead, tuple(values), tuple(counts), K)
 
 
 def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -199,6 +239,8 @@ class ParticleFilter:
         self.prior_cum = np.cumsum(np.full(tables.n_models, 1.0 / tables.n_models))
         self.restart_cum = self.prior_cum
         self.first_step = True
+        # how far into a primitive a restart may begin (start_spread / restart_spread), per primitive
+        self._reach = {spread: np.maximum(1, np.ceil(spread * tables.n_states)).astype(np.int64) for spread in (params.start_spread, params.restart_spread)}
 
     def reset(self, prior: Optional[np.ndarray] = None, restart_prior: Optional[np.ndarray] = None) -> None:
         """Start a new segment: every particle is fresh at the next step.
@@ -249,7 +291,7 @@ class ParticleFilter:
         self.prim[: N - M] = self.prim[idx]
         self.state[: N - M] = self.state[idx]
         self.term[: N - M] = self.term[idx]
-        self.theta[: N - M] = self.theta[idx]
+        self.theta[: N - M] = np.take(self.theta, idx, axis=0)  # take: a few times faster than fancy indexing on (N, D)
         self.term[N - M :] = True
 
     def predict(self) -> None:
@@ -266,18 +308,18 @@ class ParticleFilter:
         # continuing: q_t ~ A[q_{t-1}] given the primitive goes on
         j = self.prim * S + self.state
         u = rng.random(2 * N)  # one draw for the transitions and the terminal flags
-        q_cont = np.minimum((u[None, :N] >= np.take(t.flat_cum_trans_t, j, axis=1)).sum(axis=0), S - 1)
+        q_cont = t.trans_band.draw(j, u[:N])
         # restarting (terminated or fresh, usually a small subset): a new primitive from the prior, q from its Pi
         idx = np.flatnonzero(restart)
         n_new = len(idx)
         cum = self.prior_cum if self.first_step else self.restart_cum
         p_new = np.minimum(np.searchsorted(cum, rng.random(n_new), side="right"), t.n_models - 1)
-        q_new = _categorical(t.flat_cum_start[p_new], rng.random(n_new))
+        q_new = t.start_band.draw(p_new, rng.random(n_new))
         spread = self.params.start_spread if self.first_step else self.params.restart_spread
         if spread > 0:
             # the hand may enter the vicinity with the primitive already under way (another layout, another view);
             # later in a long segment a primitive whose first particles died may be under way too (re-spotting)
-            reach = np.maximum(1, np.ceil(spread * t.n_states[p_new])).astype(np.int64)
+            reach = self._reach[spread][p_new]
             q_new = np.maximum(q_new, np.minimum((rng.random(n_new) * reach).astype(np.int64), reach - 1))
         self.state = q_cont
         self.prim[idx] = p_new
@@ -311,8 +353,10 @@ class ParticleFilter:
             z = self._z32  # (2D + 1, N): theta, theta^2 and 1 stacked for one product
             z[:D] = self.theta.T
             np.multiply(z[:D], z[:D], out=z[D : 2 * D])
-            w = np.hstack([x[None, :] * t.cb_mean_inv_var, -0.5 * t.cb_mean2_inv_var, (t.cb_log_norm - 0.5 * (t.cb_inv_var @ (x * x)))[:, None]])
-            lp = w.astype(np.float32) @ z  # log N(x; theta * mu_k, var_k), (K, N)
+            w = t.cb_weights32  # (K, 2D + 1): the x-free middle block is filled once per table
+            w[:, :D] = x[None, :] * t.cb_mean_inv_var
+            w[:, 2 * D] = t.cb_log_norm - 0.5 * (t.cb_inv_var @ (x * x))
+            lp = w @ z  # log N(x; theta * mu_k, var_k), (K, N)
             mx = lp.max(axis=0)
             lp -= mx
             dens = np.einsum("kn,kn->n", np.take(t.flat_mix_t32, j, axis=1), np.exp(lp, out=lp))
@@ -362,11 +406,16 @@ class ParticleFilter:
 
 def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """Keep a random walk inside [lo, hi] by reflecting at the borders (no pile-up at the bounds);
-    steps larger than the range are clipped after one reflection."""
+    steps larger than the range are clipped after one reflection.  ``x`` is overwritten (the result)."""
     if hi <= lo:
         return np.full_like(x, lo)
-    y = lo + np.abs(x - lo)  # reflected at lo
-    y = hi - np.abs(hi - y)  # reflected at hi
+    # in place, the same arithmetic as lo + |x - lo|, then hi - |hi - y|
+    y = np.subtract(x, lo, out=x)
+    np.abs(y, out=y)
+    y += lo  # reflected at lo
+    np.subtract(hi, y, out=y)
+    np.abs(y, out=y)
+    np.subtract(hi, y, out=y)  # reflected at hi
     return np.clip(y, lo, hi, out=y)
 
 
