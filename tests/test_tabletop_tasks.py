@@ -78,3 +78,47 @@ def test_round_trip_and_errors(layer):
         TaskLayer.fit({})
     with pytest.raises(ValueError, match="format"):
         TaskLayer.from_dict({"format": "x"})
+
+
+def test_detection_channel_is_the_sum_over_inserted_subsets():
+    import itertools
+    import math
+
+    from core.tabletop.tasks import MarkovChain
+
+    rng = np.random.default_rng(1)
+    V, eps = 4, 0.15
+    chain = MarkovChain.fit([list(rng.integers(0, V, int(rng.integers(1, 6)))) for _ in range(20)], V, 0.1)
+    for seq in ([0], [1, 2], [3, 0, 2, 1], [2, 2, 2]):
+        total = 0.0
+        for keep in itertools.product([False, True], repeat=len(seq)):
+            kept = [o for o, k in zip(seq, keep) if k]
+            p_kept = math.exp(chain.log_prob(kept)) if kept else float(chain.endprob.min())
+            total += p_kept * (1 - eps) ** len(kept) * (eps / V) ** (len(seq) - len(kept))
+        assert chain.log_prob(seq, eps) == pytest.approx(math.log(total), rel=1e-12)
+        assert chain.log_prob(seq, 0.0) == chain.log_prob(seq)
+
+
+def test_detection_channel_tolerates_an_insertion_that_vetoes_plain_eq9():
+    seqs = {"tea": [TEA] * 5, "coffee": [COFFEE] * 5}
+    spurious = TEA[:2] + ["take/milk"] + TEA[2:]  # a pass-by of the carton spotted as a take
+    plain = TaskLayer.fit(seqs, threshold_fraction=0.0)
+    channel = TaskLayer.fit(seqs, threshold_fraction=0.0, insertion=0.1)
+    assert plain.decide(spurious)[0] != "tea"
+    assert channel.decide(spurious)[0] == "tea"
+    assert channel.decide(TEA)[0] == "tea" and channel.decide(COFFEE)[0] == "coffee"
+    back = TaskLayer.from_dict(channel.to_dict())
+    assert back.insertion == 0.1 and np.allclose(back.scores(spurious), channel.scores(spurious))
+    old = channel.to_dict()
+    del old["insertion"]  # saved before the channel existed: Eq. 9 as printed
+    assert TaskLayer.from_dict(old).insertion == 0.0
+    with pytest.raises(ValueError, match="insertion"):
+        TaskLayer.fit(seqs, insertion=1.0)
+
+
+def test_detection_channel_still_rejects_random_sequences(layer):
+    seqs = {"water": [WATER] * 6, "tea": [TEA] * 4 + [TEA + ["take/sugar", "pour/cup"]] * 3, "coffee": [COFFEE] * 6 + [COFFEE[:2] + ["take/sugar", "pour/cup"]] * 2}
+    channel = TaskLayer.fit(seqs, insertion=0.1)
+    rng = np.random.default_rng(0)
+    rejected = sum(channel.decide(list(rng.choice(channel.symbols, size=int(rng.integers(3, 8)))))[0] is None for _ in range(200))
+    assert rejected >= 140

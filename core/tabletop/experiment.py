@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
-from ..evaluation import PAPER_TABLE2, PAPER_TABLE2_OVERALL, PAPER_TABLE3, score_primitives, score_tasks
+from ..evaluation import PAPER_TABLE2, PAPER_TABLE2_OVERALL, PAPER_TABLE3, match_primitives, score_primitives, score_tasks
 from ..formats import Annotations, Event, Result, load_package, read_annotations
 from ..progress import Progress
 from ..sim import dataset_or_simulate
@@ -83,6 +83,7 @@ def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: 
         groups.setdefault("all" if quick else e["person"], []).append(e)
 
     results: dict[str, list[Result]] = {c: [] for c in CONDITIONS}
+    plain_decided: dict[str, dict[int, Result]] = {c: {} for c in CONDITIONS}  # index -> the result decided by Eq. 9 without the channel
     canon_results: dict[str, list[Result]] = {c: [] for c in CONDITIONS}
     models_info: dict[str, Any] = {}
     n_jobs = sum(len(g) for g in groups.values()) * len(CONDITIONS) * len(cameras)
@@ -115,7 +116,9 @@ def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: 
                         bar.advance()
             # the task layer per the paper's protocol
             for cond in CONDITIONS:
-                _task_protocol(model, members, results[cond], canon_results[cond], packages)
+                plain, insertion = _task_protocol(model, members, results[cond], canon_results[cond], packages, anns)
+                plain_decided[cond].update(plain)
+                models_info[group].setdefault("task_insertion", {})[cond] = None if insertion is None else round(insertion, 4)
     finally:
         bar.close()
 
@@ -123,7 +126,9 @@ def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: 
     for cond in CONDITIONS:
         pairs = [(r, anns[r.sequence]) for r in results[cond]]
         task_pairs = [(r, anns[r.sequence]) for r in results[cond] if r.camera != TRAIN_CAMERA and _is_task_test(r.sequence, entries)]
-        reports[cond] = {"primitives": score_primitives(pairs), "tasks": score_tasks(task_pairs)}
+        plain = [plain_decided[cond].get(k, r) for k, r in enumerate(results[cond])]
+        plain_pairs = [(r, anns[r.sequence]) for r in plain if r.camera != TRAIN_CAMERA and _is_task_test(r.sequence, entries)]
+        reports[cond] = {"primitives": score_primitives(pairs), "tasks": score_tasks(task_pairs), "tasks_plain_eq9": score_tasks(plain_pairs)}
     meta = {
         "seed": seed,
         "data": str(data),
@@ -148,23 +153,42 @@ def _is_task_test(seq_id: str, entries: list[dict]) -> bool:
     return (not e.get("canonical_layout")) and int(e.get("repetition", 1)) % 2 == 1
 
 
-def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list[Result], canon: list[Result], packages) -> None:
-    """Train the task layer on camera-2 detections (canonical + even repetitions), decide every result with it."""
+def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list[Result], canon: list[Result], packages,
+                   anns: dict[str, Annotations]) -> tuple[dict[int, Result], Optional[float]]:
+    """Train the task layer on camera-2 detections (canonical + even repetitions), decide this group's results with it.
+
+    The detection channel's insertion probability is measured on the same
+    training detections against their labels (insertions per detection,
+    within [0.01, 0.5]).  Returns the group's results decided by the plain
+    Eq. 9 (no channel), by index into ``results``, and that probability
+    (None without training detections).
+    """
     ids = {e["id"]: e for e in members}
     train_seqs: dict[str, list[list[str]]] = {}
+    inserted = detected = 0
     for r in canon + results:
         e = ids.get(r.sequence)
         if e is None or r.camera != TRAIN_CAMERA:
             continue
         if e.get("canonical_layout") or int(e.get("repetition", 1)) % 2 == 0:
             train_seqs.setdefault(e["task"], []).append(_symbols(r))
-    if train_seqs:
-        model.fit_tasks(train_seqs)
+            inserted += len(match_primitives(anns[r.sequence].layer("primitive"), r.layer("primitive")).insertion)
+            detected += len(r.layer("primitive"))
+    plain: dict[int, Result] = {}
+    if not train_seqs:
+        return plain, None
+    insertion = min(max(inserted / detected, 0.01), 0.5) if detected else None
+    model.fit_tasks(train_seqs, insertion=0.0)
     for k, r in enumerate(results):
-        if r.sequence not in ids or model.tasks_ is None:
-            continue
-        label, score = model.tasks_.decide(_symbols(r))
-        results[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
+        if r.sequence in ids:
+            label, score = model.tasks_.decide(_symbols(r))
+            plain[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
+    model.fit_tasks(train_seqs, insertion=insertion)
+    for k, r in enumerate(results):
+        if r.sequence in ids:
+            label, score = model.tasks_.decide(_symbols(r))
+            results[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
+    return plain, insertion
 
 
 def _pct(v: Optional[float]) -> str:
@@ -273,16 +297,19 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("")
     L.append("Task models trained on the primitive sequences detected from camera 2 (canonical sequences and even repetitions); "
              "tested on the sequences detected from cameras 1, 3 and 4 of the odd repetitions (each sequence x camera is one decision; "
-             "a rejection counts as an error).")
+             "a rejection counts as an error).  Eq. 9 is evaluated through a detection channel (our addition, core/tabletop/tasks.py): "
+             "each model may explain a detection as an insertion, with the insertion probability measured on the camera-2 training "
+             "detections against their labels (per group below); the column \"plain Eq. 9\" decides the same detections without it.")
     L.append("")
-    L.append("| task | num (ours) | ER ours | ER ours, no scale | ER ours, bottom-up only | rejected (ours) | num (paper) | ER paper | ER paper, no scale |")
-    L.append("|---|---|---|---|---|---|---|---|---|")
+    L.append("| task | num (ours) | ER ours | ER ours, plain Eq. 9 | ER ours, no scale | ER ours, bottom-up only | rejected (ours) | num (paper) | ER paper | ER paper, no scale |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|")
     for task in sorted(set(s["tasks"]["per_task"]) | set(PAPER_TABLE3)):
         a = s["tasks"]["per_task"].get(task, {})
+        a0 = s.get("tasks_plain_eq9", {}).get("per_task", {}).get(task, {})
         b = n["tasks"]["per_task"].get(task, {})
         c = td["tasks"]["per_task"].get(task, {})
         paper = PAPER_TABLE3.get(task)
-        L.append(f"| {task} | {a.get('num', 0)} | {_pct(a.get('er'))} | {_pct(b.get('er'))} | {_pct(c.get('er'))} | {a.get('rejected', 0)} | "
+        L.append(f"| {task} | {a.get('num', 0)} | {_pct(a.get('er'))} | {_pct(a0.get('er'))} | {_pct(b.get('er'))} | {_pct(c.get('er'))} | {a.get('rejected', 0)} | "
                  f"{paper[0] if paper else '-'} | {paper[1] if paper else '-'} | {paper[2] if paper else '-'} |")
     L.append("")
     L.append("## Learned per-group settings")
@@ -290,6 +317,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     for g, info in meta["groups"].items():
         L.append(f"- {g}: trained on {len(info['train'])} sequences; HMM states {info['info'].get('n_states')}; "
                  f"vicinity widening (a, b) {info['axis_scale']}, vertical floor (b >= kappa a) {info.get('vertical_floor')}; "
-                 f"detection rules (calibrated on held-out replays) {info['info'].get('detection_rule')}; unmatched labels {info['info'].get('unmatched_labels')}")
+                 f"detection rules (calibrated on held-out replays) {info['info'].get('detection_rule')}; unmatched labels {info['info'].get('unmatched_labels')}; "
+                 f"task-layer insertion probability (from the camera-2 training detections) {info.get('task_insertion')}")
     L.append("")
     return "\n".join(L)
