@@ -107,6 +107,14 @@ def test_detection_channel_tolerates_an_insertion_that_vetoes_plain_eq9():
     assert plain.decide(spurious)[0] != "tea"
     assert channel.decide(spurious)[0] == "tea"
     assert channel.decide(TEA)[0] == "tea" and channel.decide(COFFEE)[0] == "coffee"
+    # a missed primitive: water plant lost between take cup and put cup; plain Eq. 9 scores all three tasks
+    # alike, the channel points to water (still below the random model: tea and coffee begin the same way)
+    water = {**seqs, "water": [WATER] * 5}
+    missed = ["take/cup", "put/cup"]
+    plain_s = TaskLayer.fit(water, threshold_fraction=0.0).scores(missed)
+    both = TaskLayer.fit(water, threshold_fraction=0.0, insertion=0.1, deletion=0.1)
+    assert np.ptp(plain_s) < 0.05
+    assert both.tasks[int(np.argmax(both.scores(missed)))] == "water" and np.sort(both.scores(missed))[-2] < np.max(both.scores(missed)) - 1.0
     back = TaskLayer.from_dict(channel.to_dict())
     assert back.insertion == 0.1 and np.allclose(back.scores(spurious), channel.scores(spurious))
     old = channel.to_dict()
@@ -114,11 +122,41 @@ def test_detection_channel_tolerates_an_insertion_that_vetoes_plain_eq9():
     assert TaskLayer.from_dict(old).insertion == 0.0
     with pytest.raises(ValueError, match="insertion"):
         TaskLayer.fit(seqs, insertion=1.0)
+    with pytest.raises(ValueError, match="deletion"):
+        TaskLayer.fit(seqs, deletion=-0.1)
 
 
 def test_detection_channel_still_rejects_random_sequences(layer):
     seqs = {"water": [WATER] * 6, "tea": [TEA] * 4 + [TEA + ["take/sugar", "pour/cup"]] * 3, "coffee": [COFFEE] * 6 + [COFFEE[:2] + ["take/sugar", "pour/cup"]] * 2}
-    channel = TaskLayer.fit(seqs, insertion=0.1)
+    channel = TaskLayer.fit(seqs, insertion=0.1, deletion=0.1)
     rng = np.random.default_rng(0)
     rejected = sum(channel.decide(list(rng.choice(channel.symbols, size=int(rng.integers(3, 8)))))[0] is None for _ in range(200))
-    assert rejected >= 140
+    assert rejected >= 130  # plain Eq. 9: >= 140 (test above); a channel that forgives errors accepts a few more
+
+
+def test_detection_channel_deletions_are_the_sum_over_true_sequences():
+    import itertools
+    import math
+
+    from core.tabletop.tasks import MarkovChain
+
+    V, delta = 2, 0.2
+    chain = MarkovChain(np.array([0.7, 0.3]), np.array([[0.2, 0.4], [0.5, 0.1]]), np.array([0.4, 0.4]), np.ones(V, bool), np.ones((V, V), bool))
+
+    def embeddings(o, z):  # ways to read o as a subsequence of z
+        ways = [1] + [0] * len(o)
+        for s in z:
+            for k in range(len(o), 0, -1):
+                if o[k - 1] == s:
+                    ways[k] += ways[k - 1]
+        return ways[len(o)]
+
+    for obs in ([0], [1, 0], [0, 0, 1]):
+        total = 0.0
+        for m in range(1, 15):  # true sequences up to 14 primitives (the rest weighs < 0.1 %)
+            for z in itertools.product(range(V), repeat=m):
+                pz = math.exp(chain.log_prob(list(z)))
+                total += pz * embeddings(obs, z) * (1 - delta) ** len(obs) * delta ** (m - len(obs))
+        assert chain.log_prob(obs, deletion=delta) == pytest.approx(math.log(total), abs=2e-3)
+    pi, trans, end, none = chain.with_missed(delta)
+    assert pi.sum() + none == pytest.approx(1.0) and np.allclose(trans.sum(axis=1) + end, 1.0)

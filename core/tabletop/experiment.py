@@ -116,9 +116,9 @@ def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: 
                         bar.advance()
             # the task layer per the paper's protocol
             for cond in CONDITIONS:
-                plain, insertion = _task_protocol(model, members, results[cond], canon_results[cond], packages, anns)
+                plain, channel = _task_protocol(model, members, results[cond], canon_results[cond], packages, anns)
                 plain_decided[cond].update(plain)
-                models_info[group].setdefault("task_insertion", {})[cond] = None if insertion is None else round(insertion, 4)
+                models_info[group].setdefault("task_channel", {})[cond] = channel
     finally:
         bar.close()
 
@@ -154,41 +154,43 @@ def _is_task_test(seq_id: str, entries: list[dict]) -> bool:
 
 
 def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list[Result], canon: list[Result], packages,
-                   anns: dict[str, Annotations]) -> tuple[dict[int, Result], Optional[float]]:
+                   anns: dict[str, Annotations]) -> tuple[dict[int, Result], Optional[dict[str, float]]]:
     """Train the task layer on camera-2 detections (canonical + even repetitions), decide this group's results with it.
 
-    The detection channel's insertion probability is measured on the same
-    training detections against their labels (insertions per detection,
-    within [0.01, 0.5]).  Returns the group's results decided by the plain
-    Eq. 9 (no channel), by index into ``results``, and that probability
-    (None without training detections).
+    The detection channel's probabilities are measured on the same training
+    detections against their labels (insertions per detection, deletions
+    per labelled primitive, each within [0.01, 0.5]).  Returns the group's
+    results decided by the plain Eq. 9 (no channel), by index into
+    ``results``, and those probabilities (None without training detections).
     """
     ids = {e["id"]: e for e in members}
     train_seqs: dict[str, list[list[str]]] = {}
-    inserted = detected = 0
+    inserted = detected = deleted = labelled = 0
     for r in canon + results:
         e = ids.get(r.sequence)
         if e is None or r.camera != TRAIN_CAMERA:
             continue
         if e.get("canonical_layout") or int(e.get("repetition", 1)) % 2 == 0:
             train_seqs.setdefault(e["task"], []).append(_symbols(r))
-            inserted += len(match_primitives(anns[r.sequence].layer("primitive"), r.layer("primitive")).insertion)
-            detected += len(r.layer("primitive"))
+            match = match_primitives(anns[r.sequence].layer("primitive"), r.layer("primitive"))
+            inserted, deleted = inserted + len(match.insertion), deleted + len(match.deletion)
+            detected, labelled = detected + len(r.layer("primitive")), labelled + len(anns[r.sequence].layer("primitive"))
     plain: dict[int, Result] = {}
     if not train_seqs:
         return plain, None
-    insertion = min(max(inserted / detected, 0.01), 0.5) if detected else None
-    model.fit_tasks(train_seqs, insertion=0.0)
+    channel = {"insertion": min(max(inserted / detected, 0.01), 0.5) if detected else None,
+               "deletion": min(max(deleted / labelled, 0.01), 0.5) if labelled else None}
+    model.fit_tasks(train_seqs, insertion=0.0, deletion=0.0)
     for k, r in enumerate(results):
         if r.sequence in ids:
             label, score = model.tasks_.decide(_symbols(r))
             plain[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
-    model.fit_tasks(train_seqs, insertion=insertion)
+    model.fit_tasks(train_seqs, **channel)
     for k, r in enumerate(results):
         if r.sequence in ids:
             label, score = model.tasks_.decide(_symbols(r))
             results[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
-    return plain, insertion
+    return plain, {k: round(v, 4) for k, v in channel.items() if v is not None}
 
 
 def _pct(v: Optional[float]) -> str:
@@ -298,8 +300,9 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
     L.append("Task models trained on the primitive sequences detected from camera 2 (canonical sequences and even repetitions); "
              "tested on the sequences detected from cameras 1, 3 and 4 of the odd repetitions (each sequence x camera is one decision; "
              "a rejection counts as an error).  Eq. 9 is evaluated through a detection channel (our addition, core/tabletop/tasks.py): "
-             "each model may explain a detection as an insertion, with the insertion probability measured on the camera-2 training "
-             "detections against their labels (per group below); the column \"plain Eq. 9\" decides the same detections without it.")
+             "each model may explain a detection as an insertion and miss primitives, with the insertion and deletion probabilities "
+             "measured on the camera-2 training detections against their labels (per group below); the column \"plain Eq. 9\" decides "
+             "the same detections without it.")
     L.append("")
     L.append("| task | num (ours) | ER ours | ER ours, plain Eq. 9 | ER ours, no scale | ER ours, bottom-up only | rejected (ours) | num (paper) | ER paper | ER paper, no scale |")
     L.append("|---|---|---|---|---|---|---|---|---|---|")
@@ -318,6 +321,6 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
         L.append(f"- {g}: trained on {len(info['train'])} sequences; HMM states {info['info'].get('n_states')}; "
                  f"vicinity widening (a, b) {info['axis_scale']}, vertical floor (b >= kappa a) {info.get('vertical_floor')}; "
                  f"detection rules (calibrated on held-out replays) {info['info'].get('detection_rule')}; unmatched labels {info['info'].get('unmatched_labels')}; "
-                 f"task-layer insertion probability (from the camera-2 training detections) {info.get('task_insertion')}")
+                 f"task-layer detection channel (from the camera-2 training detections) {info.get('task_channel')}")
     L.append("")
     return "\n".join(L)

@@ -106,7 +106,8 @@ class TrainParams:
     task_smoothing: float = 0.05
     task_threshold_fraction: float = 0.0  # Th_i = 0: a task must explain the sequence better than the random model (0.5 rejected 6 of 108 clean sequences)
     task_threshold_quantile: float = 0.1
-    task_insertion: float = 0.1  # the task layer's detection channel (tasks.py): about one detection in ten is spurious; 0: Eq. 9 as printed
+    task_insertion: float = 0.1  # the task layer's detection channel (tasks.py): about one detection in ten is spurious ...
+    task_deletion: float = 0.1  # ... and one primitive in ten missed (the experiment measures both); both 0: Eq. 9 as printed
     seed: int = 0
 
     @classmethod
@@ -511,7 +512,7 @@ class TabletopRecognizer(Recognizer):
         if task_seqs:
             tasks = TaskLayer.fit(task_seqs, symbols=sorted({reported_symbol(n) for n in data.primitives}), smoothing=tp.task_smoothing,
                                   threshold_fraction=tp.task_threshold_fraction, threshold_quantile=tp.task_threshold_quantile,
-                                  insertion=tp.task_insertion)
+                                  insertion=tp.task_insertion, deletion=tp.task_deletion)
         start_prior: dict[str, dict[str, dict[str, int]]] = {}
         if tp.start_prior:
             for (typ, kind), counts in sorted(data.start_counts.items()):
@@ -615,16 +616,18 @@ class TabletopRecognizer(Recognizer):
             out.append((model, sample))
         return out
 
-    def fit_tasks(self, sequences: Mapping[str, list[list[str]]], insertion: Optional[float] = None) -> None:
+    def fit_tasks(self, sequences: Mapping[str, list[list[str]]], insertion: Optional[float] = None, deletion: Optional[float] = None) -> None:
         """Replace the task layer by one learned from these primitive sequences (task -> list of symbol lists).
 
-        ``insertion``: the detection channel's insertion probability (e.g. measured on
-        labelled detections); None: the training parameter ``task_insertion``.
+        ``insertion``, ``deletion``: the detection channel's probabilities (e.g. measured
+        on labelled detections); None: the training parameters ``task_insertion``, ``task_deletion``.
         """
+        tp = self.train_params_
         self.tasks_ = TaskLayer.fit(sequences, symbols=sorted({reported_symbol(n) for v in self.object_primitives_.values() for n in v}),
-                                    smoothing=self.train_params_.task_smoothing, threshold_fraction=self.train_params_.task_threshold_fraction,
-                                    threshold_quantile=self.train_params_.task_threshold_quantile,
-                                    insertion=self.train_params_.task_insertion if insertion is None else float(insertion))
+                                    smoothing=tp.task_smoothing, threshold_fraction=tp.task_threshold_fraction,
+                                    threshold_quantile=tp.task_threshold_quantile,
+                                    insertion=tp.task_insertion if insertion is None else float(insertion),
+                                    deletion=tp.task_deletion if deletion is None else float(deletion))
 
     # -- persistence ------------------------------------------------------------
 

@@ -19,22 +19,27 @@ transition no model has seen contributes nothing to s, and a transition the
 random model has seen but task i has not counts against task i, so
 sequences that follow no task's pattern (random ones) score below 0.
 
-Detection channel (our extension, ``insertion`` > 0): the sequences scored
-are the primitive layer's *detections*, and about one detection in ten is
-spurious (a pass-by spotted as a take, a pour spotted twice).  Eq. 9 with
-the plain chain lets one such insertion veto the right task (a transition
-the task never showed).  With ``insertion = eps`` every model -- the tasks'
-and the random one alike, so s stays a likelihood ratio -- explains each
-detection either as its chain's next primitive (probability ``1 - eps``)
-or as an insertion (``eps / V``, the last kept primitive stays), summed over
-all such explanations by a forward pass (:meth:`MarkovChain.log_prob`).
-``insertion = 0`` is the paper's Eq. 9 exactly.
+Detection channel (our extension, ``insertion`` / ``deletion`` > 0): the
+sequences scored are the primitive layer's *detections*, and about one
+detection in ten is spurious (a pass-by spotted as a take, a pour spotted
+twice) and about one primitive in ten is missed.  Eq. 9 with the plain
+chain lets one such error veto the right task (a transition the task never
+showed).  With the channel every model -- the tasks' and the random one
+alike, so s stays a likelihood ratio -- generates the true primitives by
+its chain, loses each with probability ``deletion = delta`` and mixes in
+spurious ones: each detection is either the chain's next kept primitive
+(probability ``1 - eps``) or an insertion (``eps / V``).  Deletions sum in
+closed form, ``Pi' = (1 - delta) Pi (I - delta A)^-1``, ``A' = (1 - delta)
+(I - delta A)^-1 A``, ``E' = (I - delta A)^-1 E`` (any number of missed
+primitives between two detections), insertions by a forward pass over the
+last kept primitive (:meth:`MarkovChain.log_prob`).  Both 0 is the paper's
+Eq. 9 exactly.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
 import numpy as np
@@ -52,6 +57,7 @@ class MarkovChain:
     endprob: np.ndarray
     start_support: np.ndarray
     support: np.ndarray
+    _missed: dict = field(default_factory=dict, repr=False, compare=False)  # deletion -> (Pi', A', E', p(all missed)), cached
 
     @classmethod
     def fit(cls, sequences: Sequence[Sequence[int]], n_symbols: int, smoothing: float, backoff: Optional["MarkovChain"] = None) -> "MarkovChain":
@@ -82,34 +88,50 @@ class MarkovChain:
             out[unseen, V] = backoff.endprob[unseen]
         return cls(pi, out[:, :V], out[:, V], start > 0, trans > 0)
 
-    def log_prob(self, seq: Sequence[int], insertion: float = 0.0) -> float:
+    def with_missed(self, deletion: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The chain of the primitives that are detected when each is missed with probability ``deletion``:
+        ``(Pi', A', E', p(every primitive missed))`` (closed forms in the module docstring)."""
+        if deletion not in self._missed:
+            V = len(self.startprob)
+            through = np.linalg.inv(np.eye(V) - deletion * self.transmat)  # sum_d (delta A)^d: missed primitives in between
+            self._missed[deletion] = ((1.0 - deletion) * self.startprob @ through, (1.0 - deletion) * through @ self.transmat,
+                                      through @ self.endprob, float(deletion * self.startprob @ through @ self.endprob))
+        return self._missed[deletion]
+
+    def log_prob(self, seq: Sequence[int], insertion: float = 0.0, deletion: float = 0.0) -> float:
         """log p(P | Pi, A, E) = log Pi[p1] + sum log A[p_k, p_k+1] + log E[p_n] (the term of Li et al. Eq. 9);
         the empty sequence: log E-free 0.
 
-        ``insertion`` > 0: through the detection channel of the module
-        docstring, ``log sum_K p(kept K | Pi, A, E) (1 - eps)^|K| (eps / V)^(n - |K|)``
-        over the subsets K of detections the chain emitted (forward pass over
-        "the last kept primitive"; all detections inserted: the chain's
-        empty sequence, at its smallest end probability).
+        Through the detection channel of the module docstring when
+        ``insertion`` or ``deletion`` > 0: the chain of detected primitives
+        (:meth:`with_missed`), and ``log sum_K p(kept K) (1 - eps)^|K|
+        (eps / V)^(n - |K|)`` over the subsets K of detections that chain
+        emitted (forward pass over "the last kept primitive"; all detections
+        inserted: every primitive missed, or without deletions the chain's
+        smallest end probability as a floor).
         """
         if len(seq) == 0:
             return 0.0
+        if deletion > 0.0:
+            pi, trans, end, none_kept = self.with_missed(deletion)
+        else:
+            pi, trans, end, none_kept = self.startprob, self.transmat, self.endprob, float(self.endprob.min())
         if insertion <= 0.0:
-            lp = math.log(self.startprob[seq[0]])
+            lp = math.log(pi[seq[0]])
             for a, b in zip(seq[:-1], seq[1:]):
-                lp += math.log(self.transmat[a, b])
-            return lp + math.log(self.endprob[seq[-1]])
-        V = len(self.startprob)
+                lp += math.log(trans[a, b])
+            return lp + math.log(end[seq[-1]])
+        V = len(pi)
         log_keep, log_insert = math.log1p(-insertion), math.log(insertion / V)
-        log_a, log_pi = np.log(self.transmat), np.log(self.startprob)
+        log_a, log_pi = np.log(trans), np.log(pi)
         alpha = np.full(V + 1, -np.inf)  # log p(detections so far, last kept primitive = v); index V: none kept yet
         alpha[V] = 0.0
         for o in seq:
             kept = np.logaddexp.reduce(np.append(alpha[:V] + log_a[:, o], alpha[V] + log_pi[o])) + log_keep
             alpha = alpha + log_insert
             alpha[o] = np.logaddexp(alpha[o], kept)
-        end = np.append(alpha[:V] + np.log(self.endprob), alpha[V] + math.log(float(self.endprob.min())))
-        return float(np.logaddexp.reduce(end))
+        final = np.append(alpha[:V] + np.log(end), alpha[V] + math.log(none_kept))
+        return float(np.logaddexp.reduce(final))
 
     def to_dict(self) -> dict[str, Any]:
         return {"startprob": self.startprob.tolist(), "transmat": self.transmat.tolist(), "endprob": self.endprob.tolist(),
@@ -141,12 +163,13 @@ class TaskLayer:
     random_model: MarkovChain
     thresholds: np.ndarray
     smoothing: float
-    insertion: float = 0.0  # the detection channel's insertion probability (module docstring); 0: Eq. 9 as printed
+    insertion: float = 0.0  # the detection channel's insertion probability (module docstring); 0 and 0: Eq. 9 as printed
+    deletion: float = 0.0  # ... and its deletion probability
 
     @classmethod
     def fit(cls, sequences: Mapping[str, Sequence[Sequence[str]]], *, symbols: Optional[Sequence[str]] = None,
             smoothing: float = 0.05, threshold_fraction: float = 0.5, threshold_quantile: float = 0.1,
-            insertion: float = 0.0) -> "TaskLayer":
+            insertion: float = 0.0, deletion: float = 0.0) -> "TaskLayer":
         """Learn one chain per task from its primitive sequences, and the random model from all of them.
 
         Thresholds Th_i (the paper gives no rule): ``threshold_fraction``
@@ -163,6 +186,8 @@ class TaskLayer:
             raise ValueError(f"task smoothing must be in (0, 1), got {smoothing}")
         if not 0 <= insertion < 1:
             raise ValueError(f"task insertion probability must be in [0, 1), got {insertion}")
+        if not 0 <= deletion < 1:
+            raise ValueError(f"task deletion probability must be in [0, 1), got {deletion}")
         syms = sorted({s for seqs in sequences.values() for seq in seqs for s in seq} | set(symbols or ()))
         if not syms:
             raise ValueError("task layer: the task sequences hold no primitives")
@@ -173,10 +198,10 @@ class TaskLayer:
         models = [MarkovChain.fit(coded[t], len(syms), smoothing, backoff=rnd) for t in tasks]
         thresholds = np.zeros(len(tasks))
         for i, t in enumerate(tasks):
-            own = [models[i].log_prob(c, insertion) - rnd.log_prob(c, insertion) for c in coded[t] if c]
+            own = [models[i].log_prob(c, insertion, deletion) - rnd.log_prob(c, insertion, deletion) for c in coded[t] if c]
             if own:
                 thresholds[i] = max(0.0, threshold_fraction * float(np.quantile(own, threshold_quantile)))
-        return cls(syms, tasks, models, rnd, thresholds, smoothing, float(insertion))
+        return cls(syms, tasks, models, rnd, thresholds, smoothing, float(insertion), float(deletion))
 
     def encode(self, seq: Iterable[str]) -> list[int]:
         """Symbols unknown to the task layer are dropped (no model can say anything about them)."""
@@ -185,10 +210,10 @@ class TaskLayer:
 
     def scores(self, seq: Sequence[str]) -> np.ndarray:
         """Li et al. Eq. 9 for every task: s(i, P_o) = log p(P_o | Lambda_i) - log p(P_o | Lambda_r)
-        (through the detection channel when ``insertion`` > 0)."""
+        (through the detection channel when ``insertion`` or ``deletion`` > 0)."""
         code = self.encode(seq)
-        r = self.random_model.log_prob(code, self.insertion)
-        return np.array([m.log_prob(code, self.insertion) - r for m in self.models])
+        r = self.random_model.log_prob(code, self.insertion, self.deletion)
+        return np.array([m.log_prob(code, self.insertion, self.deletion) - r for m in self.models])
 
     def decide(self, seq: Sequence[str]) -> tuple[Optional[str], float]:
         """Li et al. Eq. 10: the best task above its threshold, or (None, best score) when rejected."""
@@ -228,7 +253,7 @@ class TaskLayer:
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": TASKS_FORMAT, "symbols": self.symbols, "tasks": self.tasks, "smoothing": self.smoothing,
-                "insertion": self.insertion, "thresholds": self.thresholds.tolist(), "models": [m.to_dict() for m in self.models],
+                "insertion": self.insertion, "deletion": self.deletion, "thresholds": self.thresholds.tolist(), "models": [m.to_dict() for m in self.models],
                 "random_model": self.random_model.to_dict()}
 
     @classmethod
@@ -237,4 +262,4 @@ class TaskLayer:
             raise ValueError(f"task layer: format must be {TASKS_FORMAT!r}")
         return cls(list(d["symbols"]), list(d["tasks"]), [MarkovChain.from_dict(m) for m in d["models"]],
                    MarkovChain.from_dict(d["random_model"]), np.asarray(d["thresholds"], float), float(d["smoothing"]),
-                   float(d.get("insertion", 0.0)))  # layers saved before the channel existed: Eq. 9 as printed
+                   float(d.get("insertion", 0.0)), float(d.get("deletion", 0.0)))  # saved before the channel: Eq. 9 as printed
