@@ -37,6 +37,16 @@ def test_vocabulary_comes_from_the_labels(model, samples):
     assert BACKGROUND in model.hmms_.models_
 
 
+def test_task_channel_is_learned_from_the_held_out_replays(model):
+    # the task layer's insertion / deletion probabilities come from the calibration replays, not a constant
+    channel = model.info_["task_channel"]
+    assert set(channel) == {"insertion", "deletion"} and all(0.01 <= v <= 0.5 for v in channel.values())
+    assert model.tasks_.insertion == pytest.approx(channel["insertion"], abs=1e-4)
+    assert model.tasks_.deletion == pytest.approx(channel["deletion"], abs=1e-4)
+    back = TabletopRecognizer.from_dict(json.loads(json.dumps(model.to_dict())))
+    assert back.tasks_.insertion == model.tasks_.insertion and back.tasks_.deletion == model.tasks_.deletion
+
+
 def test_traces_carry_the_inner_state(model, samples):
     pkg, _ann = samples[0]
     traces = list(model.run(pkg, "cam1", N=300))

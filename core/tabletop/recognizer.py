@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import Counter
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Iterator, Mapping, Optional
 
@@ -533,12 +534,17 @@ class TabletopRecognizer(Recognizer):
         rec.fit_floor_, rec.fit_window_ = learn_fit_floors(hmms, data.primitives, tp.fit_floor_quantile)
         rec.exit_offset_ = {k: int(round(float(np.median(v)))) for k, v in sorted(data.exit_offsets.items()) if v}
         if tp.calibrate_detection:
-            rec.detection_rule_ = rec._calibrate_detection(samples, camera)
+            rec.detection_rule_, channel = rec._calibrate_detection(samples, camera)
             rec.info_["detection_rule"] = dict(rec.detection_rule_)
+            if task_seqs and channel:
+                # the task layer's detection channel as the held-out replays measured it (else the parameters')
+                rec.fit_tasks(task_seqs, **channel)
+                rec.info_["task_channel"] = {k: round(v, 4) for k, v in channel.items()}
         return rec
 
-    def _calibrate_detection(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> dict[str, str]:
-        """Per primitive, the detection rule with the lowest PER on the training view.
+    def _calibrate_detection(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> tuple[dict[str, str], dict[str, float]]:
+        """Per primitive, the detection rule with the lowest PER on the training view; and the error rates of
+        the chosen rules (the task layer's detection channel, :mod:`core.tabletop.tasks`).
 
         "first" crossing, segment "peak", "last" frame of the peak's run,
         "exit": the primitive is detected as by "peak", but its time stamp is
@@ -556,12 +562,16 @@ class TabletopRecognizer(Recognizer):
         absorbs), since the test views are not the training view.
         Among rules with equally many errors the one whose correct time
         stamps lie nearest the labels wins: its margin to the tolerance
-        window is what carries over to the other views.
+        window is what carries over to the other views.  The replays with
+        each primitive's chosen rule also give ``{"insertion": insertions
+        per detection, "deletion": misses per label}`` (each within [0.01,
+        0.5]; empty without detections or labels).
         """
         from ..evaluation import match_primitives, primitive_name
 
         cost: dict[str, dict[str, int]] = {r: {} for r in DETECTION_RULES}
         offsets: dict[str, dict[str, list[int]]] = {r: {} for r in DETECTION_RULES}
+        counts: dict[str, dict[str, Counter]] = {r: {} for r in DETECTION_RULES}  # rule -> primitive -> inserted / detected / missed / labelled
         replays = self._calibration_replays(samples, camera)
         for rule, stretch in itertools.product(DETECTION_RULES, CALIBRATION_STRETCH):
             for model, (pkg, ann) in replays:
@@ -572,6 +582,11 @@ class TabletopRecognizer(Recognizer):
                 for key in ([primitive_name(l.label, l.object) for l in m.deletion] + [primitive_name(l.label, l.object) for l, _ in m.substitution]
                             + [primitive_name(e.label, e.object) for e in m.insertion]):
                     cost[rule][key] = cost[rule].get(key, 0) + 1
+                for what, items in (("inserted", [(e.label, e.object) for e in m.insertion]), ("detected", [(e.label, e.object) for e in res.layer("primitive")]),
+                                    ("missed", [(l.label, l.object) for l in m.deletion] + [(l.label, l.object) for l, _ in m.substitution]),
+                                    ("labelled", [(l.label, l.object) for l in ann.layer("primitive")])):
+                    for label, obj in items:
+                        counts[rule].setdefault(primitive_name(label, obj), Counter())[what] += 1
         out = {}
         for names in self.object_primitives_.values():
             for name in names:
@@ -583,7 +598,15 @@ class TabletopRecognizer(Recognizer):
                     return cost[r].get(key, 0), float(np.mean(off)) if off else math.inf
 
                 out[name] = min(DETECTION_RULES, key=rank)  # full ties: the paper's first crossing
-        return out
+        chosen = Counter()
+        for key, rule in {primitive_name(*split_symbol(n)): r for n, r in out.items()}.items():
+            chosen.update(counts[rule].get(key, Counter()))
+        channel = {}
+        if chosen["detected"]:
+            channel["insertion"] = min(max(chosen["inserted"] / chosen["detected"], 0.01), 0.5)
+        if chosen["labelled"]:
+            channel["deletion"] = min(max(chosen["missed"] / chosen["labelled"], 0.01), 0.5)
+        return out, channel
 
     def _calibration_replays(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> list[tuple["TabletopRecognizer", tuple[SequencePackage, Annotations]]]:
         """Which model replays which training sequence for the rule calibration.
