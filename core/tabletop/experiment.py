@@ -173,7 +173,9 @@ def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list
         if e.get("canonical_layout") or int(e.get("repetition", 1)) % 2 == 0:
             train_seqs.setdefault(e["task"], []).append(_symbols(r))
             match = match_primitives(anns[r.sequence].layer("primitive"), r.layer("primitive"))
-            inserted, deleted = inserted + len(match.insertion), deleted + len(match.deletion)
+            # a substitution is a missed primitive and a spurious detection in the channel's terms
+            inserted += len(match.insertion) + len(match.substitution)
+            deleted += len(match.deletion) + len(match.substitution)
             detected, labelled = detected + len(r.layer("primitive")), labelled + len(anns[r.sequence].layer("primitive"))
     plain: dict[int, Result] = {}
     if not train_seqs:

@@ -582,7 +582,9 @@ class TabletopRecognizer(Recognizer):
                 for key in ([primitive_name(l.label, l.object) for l in m.deletion] + [primitive_name(l.label, l.object) for l, _ in m.substitution]
                             + [primitive_name(e.label, e.object) for e in m.insertion]):
                     cost[rule][key] = cost[rule].get(key, 0) + 1
-                for what, items in (("inserted", [(e.label, e.object) for e in m.insertion]), ("detected", [(e.label, e.object) for e in res.layer("primitive")]),
+                # a substitution is a missed primitive and a spurious detection in the channel's terms
+                for what, items in (("inserted", [(e.label, e.object) for e in m.insertion] + [(e.label, e.object) for _, e in m.substitution]),
+                                    ("detected", [(e.label, e.object) for e in res.layer("primitive")]),
                                     ("missed", [(l.label, l.object) for l in m.deletion] + [(l.label, l.object) for l, _ in m.substitution]),
                                     ("labelled", [(l.label, l.object) for l in ann.layer("primitive")])):
                     for label, obj in items:
