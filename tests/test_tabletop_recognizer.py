@@ -125,6 +125,12 @@ def test_small_experiment_end_to_end(tabletop_small, tmp_path):
     assert (tmp_path / "tabletop_per_camera.png").stat().st_size > 1000
     per = out["reports"]["scaling"]["primitives"]["overall"]
     assert per["truth"] > 0 and per["per"] is not None
+    # every Table III decision is there to inspect, and the counts agree with the table's
+    tasks, rows = out["reports"]["scaling"]["tasks"], out["reports"]["scaling"]["task_decisions"]
+    assert len(rows) == sum(t["num"] for t in tasks["per_task"].values())
+    assert sum(r["decided"] != r["truth"] for r in rows) == sum(t["errors"] for t in tasks["per_task"].values())
+    assert all(r["camera"] != "cam2" and r["detected"] is not None and "decided_plain_eq9" in r for r in rows)
+    assert "plain Eq. 9" in md and "detection channel" in md
 
 
 def test_context_variants_report_their_primitive(model, samples):

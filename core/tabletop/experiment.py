@@ -16,7 +16,8 @@ Protocol (``actrec experiment tabletop [--data D] [--seed 1] [--quick]``):
 
 Writes ``<out>/tabletop.md`` (tables beside the paper's numbers),
 ``<out>/tabletop_error_types.png`` (Fig. 6), ``<out>/tabletop_per_camera.png``
-(Fig. 7) and ``<out>/tabletop.json`` (the full reports).
+(Fig. 7) and ``<out>/tabletop.json`` (the full reports, with every task
+decision of Table III: detections, truth, decision and score).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
-from ..evaluation import PAPER_TABLE2, PAPER_TABLE2_OVERALL, PAPER_TABLE3, match_primitives, score_primitives, score_tasks
+from ..evaluation import PAPER_TABLE2, PAPER_TABLE2_OVERALL, PAPER_TABLE3, match_primitives, score_primitives, score_tasks, task_decision
 from ..formats import Annotations, Event, Result, load_package, read_annotations
 from ..progress import Progress
 from ..sim import dataset_or_simulate
@@ -128,7 +129,8 @@ def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: 
         task_pairs = [(r, anns[r.sequence]) for r in results[cond] if r.camera != TRAIN_CAMERA and _is_task_test(r.sequence, entries)]
         plain = [plain_decided[cond].get(k, r) for k, r in enumerate(results[cond])]
         plain_pairs = [(r, anns[r.sequence]) for r in plain if r.camera != TRAIN_CAMERA and _is_task_test(r.sequence, entries)]
-        reports[cond] = {"primitives": score_primitives(pairs), "tasks": score_tasks(task_pairs), "tasks_plain_eq9": score_tasks(plain_pairs)}
+        reports[cond] = {"primitives": score_primitives(pairs), "tasks": score_tasks(task_pairs), "tasks_plain_eq9": score_tasks(plain_pairs),
+                         "task_decisions": [_decision_row(r, p, ann) for (r, ann), (p, _) in zip(task_pairs, plain_pairs)]}
     meta = {
         "seed": seed,
         "data": str(data),
@@ -146,6 +148,18 @@ def _run_experiment(out_dir: Path, seed: int, data: Path, quick: bool, t_start: 
     print(f"wrote {out_dir / 'tabletop.md'}: PER {_pct(reports['scaling']['primitives']['overall']['per'])}% with scaling, "
           f"{_pct(reports['no_scaling']['primitives']['overall']['per'])}% without")
     return {"meta": meta, "reports": reports}
+
+
+def _decision_row(result: Result, plain: Result, ann: Annotations) -> dict[str, Any]:
+    """One decision of Table III, to inspect: the detections, the truth, the task chosen (None: rejected) and its score,
+    with and without the detection channel."""
+    truth = ann.layer("task")
+    chosen = [e for e in result.layer("task")]
+    plain_chosen = [e for e in plain.layer("task")]
+    return {"sequence": result.sequence, "camera": result.camera, "detected": _symbols(result),
+            "truth": max(truth, key=lambda l: l.end_frame - l.start_frame).label if truth else None,
+            "decided": task_decision(result), "score": chosen[0].score if chosen else None,
+            "decided_plain_eq9": task_decision(plain), "score_plain_eq9": plain_chosen[0].score if plain_chosen else None}
 
 
 def _is_task_test(seq_id: str, entries: list[dict]) -> bool:
@@ -317,6 +331,16 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
         L.append(f"| {task} | {a.get('num', 0)} | {_pct(a.get('er'))} | {_pct(a0.get('er'))} | {_pct(b.get('er'))} | {_pct(c.get('er'))} | {a.get('rejected', 0)} | "
                  f"{paper[0] if paper else '-'} | {paper[1] if paper else '-'} | {paper[2] if paper else '-'} |")
     L.append("")
+    errors = [r for r in s.get("task_decisions", []) if r["decided"] != r["truth"]]
+    if errors:
+        L.append(f"Task errors with scaling ({len(errors)}; every decision is in tabletop.json, `task_decisions`):")
+        L.append("")
+        L.append("| sequence | camera | truth | decided | score | detected primitives |")
+        L.append("|---|---|---|---|---|---|")
+        for r in errors[:30]:
+            score = "-" if r["score"] is None else f"{r['score']:.2f}"
+            L.append(f"| {r['sequence']} | {r['camera']} | {r['truth']} | {r['decided'] or 'rejected'} | {score} | {', '.join(r['detected']) or '-'} |")
+        L.append("")
     L.append("## Learned per-group settings")
     L.append("")
     for g, info in meta["groups"].items():
