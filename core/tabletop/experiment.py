@@ -34,6 +34,7 @@ from ..formats import Annotations, Event, Result, load_package, read_annotations
 from ..progress import Progress
 from ..sim import dataset_or_simulate
 from .recognizer import TabletopRecognizer, primitive_symbol
+from .tasks import measured_channel
 
 TRAIN_CAMERA = "cam2"
 CONDITIONS = {  # name -> run parameters
@@ -154,8 +155,7 @@ def _decision_row(result: Result, plain: Result, ann: Annotations) -> dict[str, 
     """One decision of Table III, to inspect: the detections, the truth, the task chosen (None: rejected) and its score,
     with and without the detection channel."""
     truth = ann.layer("task")
-    chosen = [e for e in result.layer("task")]
-    plain_chosen = [e for e in plain.layer("task")]
+    chosen, plain_chosen = result.layer("task"), plain.layer("task")  # one task event each (_with_task_event)
     return {"sequence": result.sequence, "camera": result.camera, "detected": _symbols(result),
             "truth": max(truth, key=lambda l: l.end_frame - l.start_frame).label if truth else None,
             "decided": task_decision(result), "score": chosen[0].score if chosen else None,
@@ -194,8 +194,7 @@ def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list
     plain: dict[int, Result] = {}
     if not train_seqs:
         return plain, None
-    channel = {"insertion": min(max(inserted / detected, 0.01), 0.5) if detected else None,
-               "deletion": min(max(deleted / labelled, 0.01), 0.5) if labelled else None}
+    channel = measured_channel(inserted, detected, deleted, labelled)
     model.fit_tasks(train_seqs, insertion=0.0, deletion=0.0)
     for k, r in enumerate(results):
         if r.sequence in ids:
@@ -206,7 +205,7 @@ def _task_protocol(model: TabletopRecognizer, members: list[dict], results: list
         if r.sequence in ids:
             label, score = model.tasks_.decide(_symbols(r))
             results[k] = _with_task_event(r, label, score, packages[r.sequence].meta.frame_count - 1)
-    return plain, {k: round(v, 4) for k, v in channel.items() if v is not None}
+    return plain, {k: round(v, 4) for k, v in channel.items()}
 
 
 def _pct(v: Optional[float]) -> str:

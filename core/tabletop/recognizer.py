@@ -43,7 +43,7 @@ from ..recognizer import Recognizer, TabletopTrace, VicinityEllipse
 from ..retime import retime_annotations, retime_package, same_rate, to_source_frame
 from .features import GAMMA_BINS, ThreadFeatures, package_threads, segment_start_kind, segment_thread
 from .spotting import FilterParams, ParticleFilter, SpotterTables
-from .tasks import TaskLayer
+from .tasks import TaskLayer, measured_channel
 
 MODEL_VERSION = 2
 BACKGROUND = "_background"
@@ -603,12 +603,7 @@ class TabletopRecognizer(Recognizer):
         chosen = Counter()
         for key, rule in {primitive_name(*split_symbol(n)): r for n, r in out.items()}.items():
             chosen.update(counts[rule].get(key, Counter()))
-        channel = {}
-        if chosen["detected"]:
-            channel["insertion"] = min(max(chosen["inserted"] / chosen["detected"], 0.01), 0.5)
-        if chosen["labelled"]:
-            channel["deletion"] = min(max(chosen["missed"] / chosen["labelled"], 0.01), 0.5)
-        return out, channel
+        return out, measured_channel(chosen["inserted"], chosen["detected"], chosen["missed"], chosen["labelled"])
 
     def _calibration_replays(self, samples: list[tuple[SequencePackage, Annotations]], camera: str) -> list[tuple["TabletopRecognizer", tuple[SequencePackage, Annotations]]]:
         """Which model replays which training sequence for the rule calibration.

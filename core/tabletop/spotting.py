@@ -70,11 +70,8 @@ class SpotterTables:
         # flat views indexed by j = p * S + q: one gather per quantity in the hot loop
         P, S, D = self.mean.shape
         self.n_pad = S
-        self.flat_cum_trans = self.cum_trans.reshape(P * S, S)
-        self.flat_cum_trans_t = np.ascontiguousarray(self.flat_cum_trans.T)  # (S, P*S): draws reduce over the short leading axis
-        self.flat_cum_start = self.cum_start
-        # the same draws from the few distinct cumulative values of each row (a left-right row has at most two)
-        self.trans_band = cumulative_band(self.flat_cum_trans)
+        # state draws from the few distinct cumulative values of each row (a left-right row has at most two)
+        self.trans_band = cumulative_band(self.cum_trans.reshape(P * S, S))
         self.start_band = cumulative_band(self.cum_start)
         self.flat_endprob = self.endprob.reshape(P * S)
         self.flat_finalprob = self.finalprob.reshape(P * S)

@@ -143,6 +143,18 @@ class MarkovChain:
                    np.asarray(d["start_support"], bool), np.asarray(d["support"], bool))
 
 
+def measured_channel(inserted: int, detected: int, missed: int, labelled: int) -> dict[str, float]:
+    """The detection channel's probabilities measured on labelled detections: ``insertion`` = spurious
+    detections per detection, ``deletion`` = missed primitives per label, each within [0.01, 0.5]; one whose
+    count to divide by is 0 is left out.  (A substitution counts as one of each.)"""
+    out = {}
+    if detected:
+        out["insertion"] = min(max(inserted / detected, 0.01), 0.5)
+    if labelled:
+        out["deletion"] = min(max(missed / labelled, 0.01), 0.5)
+    return out
+
+
 def _freq(v: np.ndarray) -> np.ndarray:
     s = v.sum()
     return v / s if s > 0 else np.full_like(v, 1.0 / len(v))
