@@ -151,9 +151,21 @@ def test_band_draws_equal_plain_inverse_cdf_draws():
         u = np.where(u < 1.0, u, 0.5)
         plain = np.minimum((u[:, None] >= cum[rows]).sum(axis=1), K - 1)
         assert np.array_equal(cumulative_band(cum).draw(rows, u), plain)
+        offsets = rng.integers(0, 50, R)  # e.g. p * S: the draw returns the flat index
+        assert np.array_equal(cumulative_band(cum, offsets=offsets).draw(rows, u), plain + offsets[rows])
     left_right = np.array([[0.7, 1.0, 1.0, 1.0], [0.0, 0.6, 1.0 - 1e-16, 1.0], [0.0, 0.0, 0.0, 1.0]])
     band = cumulative_band(left_right)
     assert len(band.values) == 2  # at most two values to compare per particle, whatever the state count
+
+
+def test_theta_walk_reflects_at_the_range_borders():
+    from core.tabletop.spotting import _reflect
+
+    lo, hi = 0.8, 1.2
+    x = np.array([0.5, 0.75, 0.8, 1.0, 1.2, 1.25, 1.5, 2.0, -3.0], dtype=np.float32)
+    want = np.array([1.1, 0.85, 0.8, 1.0, 1.2, 1.15, 0.9, 0.8, 0.8], dtype=np.float32)  # one reflection, then clipped
+    got = _reflect(x.copy(), lo, hi)
+    assert np.allclose(got, want, atol=1e-6) and np.all((got >= lo) & (got <= hi))
 
 
 def test_filter_parameters_are_checked(hmms):

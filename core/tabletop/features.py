@@ -179,29 +179,24 @@ def thread_features(track: ObjectTrack, hand_xy: np.ndarray, cam: CameraSpec, be
     valid = ok_obj & np.all(np.isfinite(hand_xy), axis=1)
     d = np.where(valid, np.sqrt(np.sum(norm * norm, axis=1)), np.nan)
 
-    v = np.zeros(T)
-    gamma = np.full(T, 90.0)
-    last_d = math.nan
-    last_norm = None
-    g_prev = 90.0
-    # a short causal scan: v and gamma need the last *known* previous frame
-    for t in range(T):
-        if not valid[t]:
-            v[t] = math.nan
-            gamma[t] = math.nan
-            continue
-        v[t] = 0.0 if math.isnan(last_d) else d[t] - last_d
-        if last_norm is not None:
-            motion = norm[t] - last_norm
-            mlen = math.hypot(motion[0], motion[1])
-            to_obj = -norm[t]
-            olen = math.hypot(to_obj[0], to_obj[1])
-            if mlen >= MIN_MOTION_FOR_ANGLE and olen > 1e-9:
-                c = (motion[0] * to_obj[0] + motion[1] * to_obj[1]) / (mlen * olen)
-                g_prev = math.degrees(math.acos(max(-1.0, min(1.0, c))))
-        gamma[t] = g_prev
-        last_d = d[t]
-        last_norm = norm[t]
+    # v and gamma need the last *known* previous frame: consecutive entries of the valid frames
+    v = np.full(T, np.nan)
+    gamma = np.full(T, np.nan)
+    known = np.flatnonzero(valid)
+    if len(known):
+        dk, nk = d[known], norm[known]
+        v[known] = np.concatenate(([0.0], dk[1:] - dk[:-1]))
+        motion = nk[1:] - nk[:-1]
+        to_obj = -nk[1:]
+        mlen = np.hypot(motion[:, 0], motion[:, 1])
+        olen = np.hypot(to_obj[:, 0], to_obj[:, 1])
+        measured = (mlen >= MIN_MOTION_FOR_ANGLE) & (olen > 1e-9)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = (motion[:, 0] * to_obj[:, 0] + motion[:, 1] * to_obj[:, 1]) / (mlen * olen)
+        angle = np.concatenate(([90.0], np.degrees(np.arccos(np.clip(np.where(measured, c, 0.0), -1.0, 1.0)))))
+        # while the hand barely moves the direction is noise: hold the last measured angle (90 at the start)
+        last = np.maximum.accumulate(np.where(np.concatenate(([True], measured)), np.arange(len(known)), 0))
+        gamma[known] = angle[last]
     gbin = np.where(np.isfinite(gamma), quantise_angle(np.nan_to_num(gamma, nan=90.0)), -1)
     inside = valid & (d <= 1.0)
     return ThreadFeatures(track, a, b, d, v, gamma, gbin, inside, valid)

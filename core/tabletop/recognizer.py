@@ -875,6 +875,7 @@ class TabletopRecognizer(Recognizer):
             seg_start.append(first)
             seg_last_inside.append(last_in)
         filters: dict[int, ParticleFilter] = {}
+        reporting: dict[int, list[tuple[int, str, str, str, str]]] = {}
         fired: dict[int, set[str]] = {}
         peaks: dict[int, dict[str, tuple[float, int]]] = {}  # thread -> model -> (best Pend, frame) in the open segment
         peak_runs: dict[int, dict[str, tuple[float, int, int]]] = {}  # thread -> model -> (best Pend, its frame, end of its run)
@@ -921,22 +922,31 @@ class TabletopRecognizer(Recognizer):
                 if ll >= ref:
                     return True
             return False
+        # per-frame values as Python lists once: numpy scalar access and np.all per frame cost more than the filter's bookkeeping
+        hand_rows = [tuple(r) if ok else None for r, ok in zip(np.asarray(hand, dtype=float).tolist(), np.isfinite(hand).all(axis=1).tolist())]
+        frame_lists = []
+        for i, th in enumerate(threads):
+            box = np.asarray(th.track.box, dtype=float)
+            frame_lists.append((box.tolist(), np.isfinite(box).all(axis=1).tolist(), th.a.tolist(), th.b.tolist(), th.inside.tolist(),
+                                th.valid.tolist(), th.d.tolist(), th.v.tolist(), th.gamma_bin.tolist(), seg_of[i].tolist(), list(continuous[i]),
+                                symbols[i].tolist()))
         for t in range(T):
             trace = TabletopTrace(frame=t, camera=camera)
-            h = hand[t]
-            trace.hand = (float(h[0]), float(h[1])) if np.all(np.isfinite(h)) else None
+            trace.hand = hand_rows[t]
             for i, th in enumerate(threads):
                 obj, typ = th.track.object, th.track.type
-                box = th.track.box[t]
-                if np.all(np.isfinite(box)):
-                    trace.ellipses.append(VicinityEllipse(object=obj, type=typ, cx=float(box[0]), cy=float(box[1]), a=float(th.a[t]), b=float(th.b[t]),
-                                                          box=(float(box[0]), float(box[1]), float(box[2]), float(box[3])), hand_inside=bool(th.inside[t])))
-                if th.valid[t]:
-                    trace.features[obj] = (float(th.d[t]), float(th.v[t]), int(th.gamma_bin[t]))
-                seg = seg_of[i][t]
+                boxes, box_ok, a_, b_, inside_, valid_, d_, v_, g_, seg_list, x_list, y_list = frame_lists[i]
+                if box_ok[t]:
+                    box = boxes[t]
+                    trace.ellipses.append(VicinityEllipse(object=obj, type=typ, cx=box[0], cy=box[1], a=a_[t], b=b_[t],
+                                                          box=(box[0], box[1], box[2], box[3]), hand_inside=bool(inside_[t])))
+                valid = valid_[t]
+                if valid:
+                    trace.features[obj] = (d_[t], v_[t], int(g_[t]))
+                seg = seg_list[t]
                 if seg < 0 or typ not in self.object_primitives_:
                     continue
-                new_segment = t == 0 or seg_of[i][t - 1] != seg
+                new_segment = t == 0 or seg_list[t - 1] != seg
                 if i not in filters:
                     filters[i] = ParticleFilter(self.tables(typ), fp, rng)
                 pf = filters[i]
@@ -954,19 +964,17 @@ class TabletopRecognizer(Recognizer):
                     pf.set_restart_prior(self.segment_prior(typ, segment_start_kind(th.track, int(seg_start[i][t])), detected, True, int(p["top_down_skip"]),
                                                            bool(p["top_down_repeat"]))[1])
                     prior_seen[i] = len(detected)
-                segment_ends = t == T - 1 or seg_of[i][t + 1] != seg
-                if th.valid[t]:
-                    pend = pf.step(continuous[i][t], int(symbols[i][t]))
+                segment_ends = t == T - 1 or seg_list[t + 1] != seg
+                if valid:
+                    pend = pf.step(x_list[t], y_list[t]).tolist()
                     trace.particles[obj] = pf.snapshot()
                     names = pf.tables.names
+                    if i not in reporting:  # per model: its Pend key, reported symbol and detection rule (fixed for the run)
+                        reporting[i] = [(k, name, f"{obj}/{split_symbol(name)[0]}", reported_symbol(name), rule_of(name))
+                                        for k, name in enumerate(names) if pf.tables.reports[k]]
                     best_k, best_v = -1, fp.threshold
-                    for k, name in enumerate(names):
-                        if not pf.tables.reports[k]:
-                            continue
-                        key = f"{obj}/{split_symbol(name)[0]}"
-                        trace.pend[key] = max(trace.pend.get(key, 0.0), float(pend[k]))  # variants: the best one
-                        rep = reported_symbol(name)
-                        rule = rule_of(name)
+                    for k, name, key, rep, rule in reporting[i]:
+                        trace.pend[key] = max(trace.pend.get(key, 0.0), pend[k])  # variants: the best one
                         if rule in ("peak", "last", "exit") and pend[k] > fp.threshold:
                             v0, f0, run_end = peak_runs[i].get(rep, (0.0, -1, -1))
                             if pend[k] > v0:

@@ -71,8 +71,9 @@ class SpotterTables:
         P, S, D = self.mean.shape
         self.n_pad = S
         # state draws from the few distinct cumulative values of each row (a left-right row has at most two)
-        self.trans_band = cumulative_band(self.cum_trans.reshape(P * S, S))
-        self.start_band = cumulative_band(self.cum_start)
+        # the transition band draws the next flat index p * S + q directly (the row's p * S added to its lead)
+        self.trans_band = cumulative_band(self.cum_trans.reshape(P * S, S), offsets=np.repeat(np.arange(P) * S, S))
+        self.start_band = cumulative_band(self.cum_start, offsets=np.arange(P) * S)
         self.flat_endprob = self.endprob.reshape(P * S)
         self.flat_finalprob = self.finalprob.reshape(P * S)
         self.flat_mean = self.mean.reshape(P * S, D)
@@ -80,8 +81,9 @@ class SpotterTables:
         self.flat_log_norm = -0.5 * np.log(self.var.reshape(P * S, D)).sum(axis=1)
         self.flat_log_sym_t = np.ascontiguousarray(self.log_sym.reshape(P * S, -1).T)  # (V, P*S)
         if self.log_mix is not None:
-            self.flat_mix_t32 = np.ascontiguousarray(np.exp(self.log_mix.reshape(P * S, -1)).T, dtype=np.float32)  # (K, P*S)
+            self.flat_mix32 = np.ascontiguousarray(np.exp(self.log_mix.reshape(P * S, -1)), dtype=np.float32)  # (P*S, K)
             self.cb_inv_var = 1.0 / self.codebook_vars
+            self.cb_half_inv_var = 0.5 * self.cb_inv_var
             self.cb_mean_inv_var = self.codebook_means * self.cb_inv_var
             self.cb_mean2_inv_var = self.codebook_means**2 * self.cb_inv_var
             self.cb_log_norm = -0.5 * np.log(self.codebook_vars).sum(axis=1)
@@ -176,26 +178,37 @@ class CumulativeBand:
     (W, R), padded with 2) and how many columns hold each (``counts``).  A
     left-right HMM's row has at most two such values whatever its length, so
     a draw compares W instead of K numbers per particle, with the same result
-    (``u`` < 1 as a uniform draw is).
+    (``u`` < 1 as a uniform draw is).  The last column is never counted (a
+    draw cannot go past index K - 1, whatever rounding left in the row's last
+    cumulative value).  ``lead`` includes each row's
+    ``offset`` (e.g. ``p * S`` for the rows of primitive p), so a draw
+    returns ``offset + index``.
     """
 
-    lead: np.ndarray  # (R,)
+    lead: np.ndarray  # (R,) offset + columns at 0
     values: tuple[np.ndarray, ...]  # W arrays (R,), 2 where a row has fewer distinct values
-    counts: tuple[np.ndarray, ...]  # W arrays (R,)
+    counts: tuple[Optional[np.ndarray], ...]  # W arrays (R,); None where every row's value is held by one column
     size: int  # K
 
     def draw(self, rows: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The index drawn for each (row, uniform) pair: ``min(#{c: cum[row, c] <= u}, K - 1)``."""
-        q = self.lead[rows]
+        """``offset[row] + #{c: cum[row, c] <= u}`` for each (row, uniform) pair."""
+        q = self.lead.take(rows)
         for values, counts in zip(self.values, self.counts):
-            q += (u >= values[rows]) * counts[rows]
-        return np.minimum(q, self.size - 1, out=q)
+            if counts is None:
+                q += u >= values.take(rows)
+            else:
+                q += (u >= values.take(rows)) * counts.take(rows)
+        return q
 
 
-def cumulative_band(cum_rows: np.ndarray) -> CumulativeBand:
-    """The :class:`CumulativeBand` of cumulative rows (R, K) (each non-decreasing, as from ``np.cumsum``)."""
+def cumulative_band(cum_rows: np.ndarray, offsets: Optional[np.ndarray] = None) -> CumulativeBand:
+    """The :class:`CumulativeBand` of cumulative rows (R, K) (each non-decreasing, as from ``np.cumsum``);
+    ``offsets`` (R,) added to every draw of a row (default 0)."""
     R, K = cum_rows.shape
+    cum_rows = cum_rows[:, : K - 1]  # the last column never counts
     lead = np.sum(cum_rows <= 0.0, axis=1).astype(np.int64)
+    if offsets is not None:
+        lead = lead + np.asarray(offsets, dtype=np.int64)
     inner = [np.unique(r[(r > 0.0) & (r < 1.0)], return_counts=True) for r in cum_rows]
     W = max((len(v) for v, _ in inner), default=0)
     values = np.full((W, R), 2.0)
@@ -203,17 +216,21 @@ def cumulative_band(cum_rows: np.ndarray) -> CumulativeBand:
     for i, (v, c) in enumerate(inner):
         values[: len(v), i] = v
         counts[: len(c), i] = c
-    return CumulativeBand(lead, tuple(values), tuple(counts), K)
+    # a padded slot (value 2) never counts, so its count does not matter: 1 there keeps the one-column case
+    unit = [bool(np.all((c == 1) | (v >= 2.0))) for v, c in zip(values, counts)]
+    return CumulativeBand(lead, tuple(values), tuple(None if u else c for u, c in zip(unit, counts)), K)
 
 
 def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """Indices of n draws proportional to ``weights`` (systematic resampling: low variance, O(N))."""
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    cum = np.cumsum(weights)
+    cum = weights.cumsum()  # ndarray methods: numpy's function wrappers cost more than the work at this size
     cum[-1] = 1.0
-    u = (rng.random() + np.arange(n)) / n
-    return np.searchsorted(cum, u, side="left")
+    u = np.arange(n, dtype=np.float64)
+    u += rng.random()
+    u /= n
+    return cum.searchsorted(u, side="left")
 
 
 class ParticleFilter:
@@ -227,9 +244,9 @@ class ParticleFilter:
         N = params.n_particles
         D = tables.mean.shape[2]
         self.prim = np.zeros(N, dtype=np.int64)
-        self.state = np.zeros(N, dtype=np.int64)
+        self.flat = np.zeros(N, dtype=np.int64)  # p * S + q: the index of every table lookup
         self.term = np.ones(N, dtype=bool)
-        self.theta = np.ones((N, D))
+        self.theta = np.ones((N, D), dtype=np.float32)  # float32: the emission computes in float32 anyway
         self.weight = np.full(N, 1.0 / N)
         self._z32 = np.ones((2 * D + 1, N), dtype=np.float32)  # the mixture emission's stacked (theta, theta^2, 1)
         self.started = False
@@ -269,11 +286,10 @@ class ParticleFilter:
         cum[-1] = 1.0
         return cum
 
-    def _draw_theta(self, n: int) -> np.ndarray:
-        D = self.theta.shape[1]
-        if not self.params.scaling:
-            return np.ones((n, D))
-        return self.rng.uniform(self.params.theta_low, self.params.theta_high, size=(n, D))
+    @property
+    def state(self) -> np.ndarray:
+        """The hidden state q of every particle (N,)."""
+        return self.flat - self.prim * self.tables.n_pad
 
     def select(self) -> None:
         """Select step: N - M particles by weight, M fresh (marked terminal so predict re-initialises them)."""
@@ -285,9 +301,9 @@ class ParticleFilter:
             return
         self.first_step = False
         idx = systematic_resample(self.weight, N - M, self.rng)
-        self.prim[: N - M] = self.prim[idx]
-        self.state[: N - M] = self.state[idx]
-        self.term[: N - M] = self.term[idx]
+        self.prim[: N - M] = self.prim.take(idx)
+        self.flat[: N - M] = self.flat.take(idx)
+        self.term[: N - M] = self.term.take(idx)
         self.theta[: N - M] = np.take(self.theta, idx, axis=0)  # take: a few times faster than fancy indexing on (N, D)
         self.term[N - M :] = True
 
@@ -295,39 +311,48 @@ class ParticleFilter:
         """Predict step (Li et al. II-B, Fig. 1b): transitions, primitive restarts, theta random walk, e.
 
         Vectorised: every particle gets the continuing proposal, the
-        (few) restarting ones are then overwritten by index.
+        (few) restarting ones are then overwritten by index.  The uniforms
+        of a step come from one draw (each numpy call costs about as much as
+        a thousand particles' arithmetic).
         """
         t = self.tables
         rng = self.rng
         N = self.params.n_particles
-        restart = self.term
-        S = t.n_pad
-        # continuing: q_t ~ A[q_{t-1}] given the primitive goes on
-        j = self.prim * S + self.state
-        u = rng.random(2 * N)  # one draw for the transitions and the terminal flags
-        q_cont = t.trans_band.draw(j, u[:N])
-        # restarting (terminated or fresh, usually a small subset): a new primitive from the prior, q from its Pi
-        idx = np.flatnonzero(restart)
+        idx = self.term.nonzero()[0]  # restarting: terminated or fresh, usually a small subset
         n_new = len(idx)
-        cum = self.prior_cum if self.first_step else self.restart_cum
-        p_new = np.minimum(np.searchsorted(cum, rng.random(n_new), side="right"), t.n_models - 1)
-        q_new = t.start_band.draw(p_new, rng.random(n_new))
         spread = self.params.start_spread if self.first_step else self.params.restart_spread
+        D = self.theta.shape[1]
+        scaled = self.params.scaling
+        u = rng.random(2 * N + n_new * (2 + (spread > 0) + (D if scaled else 0)))
+        # continuing: q_t ~ A[q_{t-1}] given the primitive goes on (the band returns p * S + q)
+        flat = t.trans_band.draw(self.flat, u[:N])
+        # restarting: a new primitive from the prior, q from its Pi
+        u_new = u[2 * N :]
+        cum = self.prior_cum if self.first_step else self.restart_cum
+        p_new = cum.searchsorted(u_new[:n_new], side="right")  # < P: cum ends at exactly 1 and u < 1
+        f_new = t.start_band.draw(p_new, u_new[n_new : 2 * n_new])
         if spread > 0:
             # the hand may enter the vicinity with the primitive already under way (another layout, another view);
             # later in a long segment a primitive whose first particles died may be under way too (re-spotting)
-            reach = self._reach[spread][p_new]
-            q_new = np.maximum(q_new, np.minimum((rng.random(n_new) * reach).astype(np.int64), reach - 1))
-        self.state = q_cont
+            reach = self._reach[spread].take(p_new)
+            base = p_new * t.n_pad
+            f_new = np.maximum(f_new, base + np.minimum((u_new[2 * n_new : 3 * n_new] * reach).astype(np.int64), reach - 1))
+        flat[idx] = f_new
+        self.flat = flat
         self.prim[idx] = p_new
-        self.state[idx] = q_new
-        D = self.theta.shape[1]
-        if self.params.scaling:
+        if scaled:
+            lo, hi = self.params.theta_low, self.params.theta_high
             if self.params.sigma_theta > 0:
-                self.theta = _reflect(self.theta + rng.normal(0.0, self.params.sigma_theta, size=(N, D)), self.params.theta_low, self.params.theta_high)
-            self.theta[idx] = rng.uniform(self.params.theta_low, self.params.theta_high, size=(n_new, D))
+                step = rng.standard_normal(self.theta.shape, dtype=np.float32)
+                step *= np.float32(self.params.sigma_theta)
+                self.theta += step
+                _reflect(self.theta, lo, hi)
+            fresh = u_new[n_new * (2 + (spread > 0)) :].reshape(n_new, D)
+            fresh *= hi - lo
+            fresh += lo
+            self.theta[idx] = fresh
         # the terminal flag of the new state
-        self.term = u[N:] < t.flat_endprob[self.prim * S + self.state]
+        self.term = u[N : 2 * N] < t.flat_endprob.take(flat)
 
     def log_likelihood(self, x: np.ndarray, y: int) -> np.ndarray:
         """log p(o_t | s_t) per particle: Li et al. Eq. 7 over the continuous dimensions
@@ -341,7 +366,7 @@ class ParticleFilter:
         (broader than the mixture: a state then barely penalises what another state emits).
         """
         t = self.tables
-        j = self.prim * t.n_pad + self.state
+        j = self.flat
         if self.params.emission == "mixture" and t.log_mix is not None:
             # sum_d (x_d - theta_d mu_kd)^2 / var_kd expanded into two (K, D) x (D, N) products; (K, N) layout
             # because numpy reduces over a short leading axis much faster than over a short trailing one
@@ -351,15 +376,19 @@ class ParticleFilter:
             z[:D] = self.theta.T
             np.multiply(z[:D], z[:D], out=z[D : 2 * D])
             w = t.cb_weights32  # (K, 2D + 1): the x-free middle block is filled once per table
-            w[:, :D] = x[None, :] * t.cb_mean_inv_var
-            w[:, 2 * D] = t.cb_log_norm - 0.5 * (t.cb_inv_var @ (x * x))
+            np.multiply(x[None, :], t.cb_mean_inv_var, out=w[:, :D])
+            np.subtract(t.cb_log_norm, t.cb_half_inv_var @ (x * x), out=w[:, 2 * D])
             lp = w @ z  # log N(x; theta * mu_k, var_k), (K, N)
             mx = lp.max(axis=0)
             lp -= mx
-            dens = np.einsum("kn,kn->n", np.take(t.flat_mix_t32, j, axis=1), np.exp(lp, out=lp))
-            ll = mx.astype(np.float64) + np.log(dens.astype(np.float64) + 1e-300)
+            np.exp(lp, out=lp)
+            # the state's weights gathered as rows (contiguous), summed against the transposed view
+            dens = _row_dot(t.flat_mix32.take(j, axis=0), lp.T)
+            dens += np.float32(1e-37)  # a state whose weights all vanish: finite, and far below any other
+            ll = np.log(dens, out=dens).astype(np.float64)
+            ll += mx
             if y >= 0:
-                ll = ll + t.flat_log_sym_t[y, j]
+                ll += t.flat_log_sym_t[y].take(j)
             return ll
         diff = x[None, :] - t.flat_mean[j] * self.theta
         ll = t.flat_log_norm[j] - 0.5 * np.einsum("nd,nd->n", diff * diff, t.flat_inv_var[j])
@@ -369,9 +398,11 @@ class ParticleFilter:
 
     def update(self, x: np.ndarray, y: int) -> None:
         """Update step: weights by Li et al. Eq. 6 (normalised observation likelihoods)."""
-        ll = self.log_likelihood(x, y)
-        w = np.exp(ll - ll.max())
-        self.weight = w / w.sum()
+        w = self.log_likelihood(x, y)
+        w -= w.max()
+        np.exp(w, out=w)
+        w /= w.sum()
+        self.weight = w
 
     def end_probability(self) -> np.ndarray:
         """Li et al. Eq. 8, per primitive: the weight of the particles of that primitive that have completed it.
@@ -385,7 +416,7 @@ class ParticleFilter:
         state longer than 5 frames.
         """
         t = self.tables
-        return np.bincount(self.prim, weights=self.weight * t.flat_finalprob[self.prim * t.n_pad + self.state], minlength=t.n_models)
+        return np.bincount(self.prim, weights=self.weight * t.flat_finalprob.take(self.flat), minlength=t.n_models)
 
     def step(self, x: np.ndarray, y: int) -> np.ndarray:
         """One frame: select, predict, update; returns the end probabilities (P,)."""
@@ -396,9 +427,17 @@ class ParticleFilter:
 
     def snapshot(self) -> ParticleSnapshot:
         return ParticleSnapshot(
-            model_names=list(self.tables.names), model=self.prim.copy(), state=self.state.copy(), weight=self.weight.copy(),
+            model_names=list(self.tables.names), model=self.prim.copy(), state=self.state, weight=self.weight.copy(),
             theta=self.theta.copy(), terminal=self.term.copy(),
         )
+
+
+def _einsum_row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("nk,nk->n", a, b)
+
+
+#: sum_k a[n, k] b[n, k]: numpy >= 2's vecdot ufunc is a third faster than einsum here
+_row_dot = getattr(np, "vecdot", _einsum_row_dot)
 
 
 def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -406,14 +445,14 @@ def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     steps larger than the range are clipped after one reflection.  ``x`` is overwritten (the result)."""
     if hi <= lo:
         return np.full_like(x, lo)
-    # in place, the same arithmetic as lo + |x - lo|, then hi - |hi - y|
+    # in place: y = lo + |x - lo| (reflected at lo), then hi - |hi - y| = hi - |(hi - lo) - |x - lo|| (at hi),
+    # which is <= hi already; ufuncs, not np.clip: its wrapper costs more than the work at this size
     y = np.subtract(x, lo, out=x)
     np.abs(y, out=y)
-    y += lo  # reflected at lo
-    np.subtract(hi, y, out=y)
+    np.subtract(hi - lo, y, out=y)
     np.abs(y, out=y)
-    np.subtract(hi, y, out=y)  # reflected at hi
-    return np.clip(y, lo, hi, out=y)
+    np.subtract(hi, y, out=y)
+    return np.maximum(y, lo, out=y)
 
 
 class LoopParticleFilter:
