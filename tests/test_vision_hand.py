@@ -527,3 +527,54 @@ def test_the_colour_of_a_short_lived_track_is_given_back():
         assert np.allclose(tracker.skin.mean, prior, atol=0.03) == found
         hand = [o.xy is not None and np.hypot(*np.subtract(o.xy, path[i - 40])) < 4 for i, o in enumerate(obs) if i >= 50]
         assert all(hand) == found and any(hand) == found
+
+
+def _random_spd_2x2(rng: np.random.Generator, k: int) -> np.ndarray:
+    A = rng.normal(size=(2, 2)) * rng.choice([1e-3, 1.0, 100.0])
+    C = A @ A.T + 1e-6 * np.eye(2)
+    if k % 4 == 0:
+        C[0, 1] = C[1, 0] = 0.0
+    return C
+
+
+def test_closed_form_2x2_helpers_agree_with_numpy_linalg():
+    # the tracker's per-frame 2x2 algebra in closed form: the same eigen axis (sign included, so a blob's
+    # end 0 stays the same end), eigenvalues, inverse and clamped covariance as numpy.linalg's
+    from core.vision.hand_tracker import _inverse_2x2, _inverse_and_top_eigenvalue_2x2, _principal_axis_2x2
+
+    rng = np.random.default_rng(3)
+    skin = AdaptiveSkinModel()
+    for k in range(2000):
+        C = _random_spd_2x2(rng, k)
+        vals, vecs = np.linalg.eigh(C)
+        small, large, axis = _principal_axis_2x2(C)
+        assert np.allclose([small, large], vals, rtol=1e-9, atol=1e-12 * vals[1])
+        assert np.allclose(axis, vecs[:, 1], atol=1e-9)
+        inv, top = _inverse_and_top_eigenvalue_2x2(C)
+        assert np.allclose(inv, np.linalg.inv(C), rtol=1e-7) and np.isclose(top, vals[1], rtol=1e-9)
+        assert np.allclose(_inverse_2x2(C), np.linalg.inv(C), rtol=1e-7)
+        cov = C * 1e-4
+        w, v = np.linalg.eigh(cov)
+        want = (v * np.clip(w, skin.min_std**2, skin.max_std**2)) @ v.T
+        assert np.allclose(skin._clamped(cov), want, rtol=1e-7, atol=1e-15)
+    with pytest.raises(np.linalg.LinAlgError):
+        _inverse_2x2(np.zeros((2, 2)))
+
+
+def test_skin_lookup_table_equals_the_full_gate_computation():
+    # the table is built only from the bins whose r can lie inside the gate; every bin must decide as before
+    from core.vision.skin import LUT_LEVELS, _BIN_RG, _BIN_SAT, _BIN_SUM, MIN_SATURATION
+
+    rng = np.random.default_rng(5)
+    for k in range(10):
+        A = rng.normal(size=(2, 2)) * 0.02
+        model = AdaptiveSkinModel(mean=np.array([0.44, 0.31]) + rng.normal(0, 0.03, 2), cov=A @ A.T + 1e-5 * np.eye(2))
+        table = np.asarray(model.lookup_table()).reshape(-1)
+        usable = (_BIN_SUM >= model.intensity_range[0]) & (_BIN_SUM <= model.intensity_range[1]) & (_BIN_SAT >= MIN_SATURATION)
+        d = _BIN_RG - model.mean
+        d2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(model.cov), d)
+        want = usable & (d2 <= model.max_mahalanobis**2)
+        differ = (table > 0) != want
+        # float32 rounding of the table's own arithmetic may only move bins right at the gate
+        assert np.all(np.abs(d2[differ] - model.max_mahalanobis**2) < 1e-3), k
+        assert table.shape == (LUT_LEVELS**3,) and want.sum() > 0

@@ -208,6 +208,41 @@ class ArmGeometry:
     pixels: Optional[np.ndarray] = None  # (N, 2) full-frame x, y of the blob's pixels
 
 
+def _inverse_2x2(S: np.ndarray) -> np.ndarray:
+    """Inverse of a 2x2 matrix in closed form (numpy.linalg.inv where it is singular, to raise as before)."""
+    a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        return np.linalg.inv(S)
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
+
+
+def _inverse_and_top_eigenvalue_2x2(S: np.ndarray) -> tuple[np.ndarray, float]:
+    """Inverse and largest eigenvalue of a symmetric positive definite 2x2 matrix in closed form
+    (the innovation covariance of every tracked frame: numpy.linalg's per-call cost dominates at this size)."""
+    a, b, c = float(S[0, 0]), 0.5 * float(S[0, 1] + S[1, 0]), float(S[1, 1])
+    det = a * c - b * b
+    if not det > 0:
+        return np.linalg.inv(S), float(np.max(np.linalg.eigvalsh(S)))
+    inv = np.array([[c / det, -b / det], [-b / det, a / det]])
+    return inv, 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
+
+
+def _principal_axis_2x2(cov: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Eigenvalues (ascending) and the unit eigenvector of the larger one of a symmetric 2x2 matrix, in closed
+    form (a blob's pixel covariance, several times per frame), with the eigenvector's sign as LAPACK's
+    ``numpy.linalg.eigh`` gives it, so which end of a blob is end 0 does not change."""
+    a, b, c = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+    half, root = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    small, large = half - root, half + root
+    if b == 0.0:
+        return (c, a, np.array([1.0, 0.0])) if a > c else (a, c, np.array([0.0, 1.0]))
+    # the better-conditioned of the two forms, signed as LAPACK's: y > 0 for a <= c, x < 0 for a > c
+    v = np.array([b, large - a]) if a <= c else np.array([c - large, -b])
+    v /= math.hypot(v[0], v[1])
+    return small, large, v
+
+
 def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
                  offset: tuple[int, int] = (0, 0)) -> ArmGeometry:
     """Both candidate hand points of a skin blob (see :class:`ArmGeometry`).
@@ -218,33 +253,34 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
     bx, by, w, h = blob.bbox
     ox, oy = offset
     inside = labels[by:by + h, bx:bx + w] == blob.label
-    roi = np.zeros((h + 2, w + 2), np.uint8)
-    roi[1:-1, 1:-1] = inside
+    roi = cv2.copyMakeBorder(inside.view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dt = cv2.distanceTransform(roi, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    r_max = float(dt.max())
+    r_max = float(cv2.minMaxLoc(dt)[1])
     ys, xs = np.nonzero(inside)
-    pts = np.stack([xs + bx + ox, ys + by + oy], axis=1).astype(np.float64)
-    c = pts.mean(axis=0)
+    pts = np.empty((len(xs), 2))
+    np.add(xs, bx + ox, out=pts[:, 0], casting="unsafe")
+    np.add(ys, by + oy, out=pts[:, 1], casting="unsafe")
+    c = pts.sum(axis=0) / len(pts)  # = pts.mean(axis=0), without its per-call overhead
     d = pts - c
     cov = d.T @ d / len(pts)
-    vals, vecs = np.linalg.eigh(cov)
-    if vals[1] <= cfg.elongation_min**2 * max(vals[0], 1e-9):
+    small, large, axis = _principal_axis_2x2(cov)
+    if large <= cfg.elongation_min**2 * max(small, 1e-9):
         return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0, (r_max, r_max), pts)
-    axis = vecs[:, 1]
     s = d @ axis
+    s_max, s_min = float(s.max()), float(s.min())
     # the hand's half-width at each end: the largest inscribed radius near that end (the forearm may be as wide)
     dist = dt[ys, xs]
     span = cfg.hand_length_radii * 1.5 * max(r_max, 1.0)
-    near = [s >= s.max() - span, s <= s.min() + span]
+    near = [s >= s_max - span, s <= s_min + span]
     r_end = [max(float(dist[m].max()), 1.0) for m in near]
-    sel = [s >= s.max() - cfg.hand_length_radii * r_end[0], s <= s.min() + cfg.hand_length_radii * r_end[1]]
-    ends = np.stack([pts[m].mean(axis=0) for m in sel])
+    sel = [s >= s_max - cfg.hand_length_radii * r_end[0], s <= s_min + cfg.hand_length_radii * r_end[1]]
+    ends = np.stack([pts[m].sum(axis=0) / np.count_nonzero(m) for m in sel])
     H, W = image_shape
     touches = (False, False)
     if bx + ox <= 0 or by + oy <= 0 or bx + ox + w >= W or by + oy + h >= H:  # only then look at the pixels
         border = (pts[:, 0] <= 0) | (pts[:, 1] <= 0) | (pts[:, 0] >= W - 1) | (pts[:, 1] >= H - 1)
         touches = (bool(np.count_nonzero(border & sel[0])), bool(np.count_nonzero(border & sel[1])))
-    return ArmGeometry(blob, c, ends, touches, True, r_max, float(s.max() - s.min()), (r_end[0], r_end[1]), pts)
+    return ArmGeometry(blob, c, ends, touches, True, r_max, s_max - s_min, (r_end[0], r_end[1]), pts)
 
 
 def locate_hand(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
@@ -398,6 +434,7 @@ class HandTracker:
     def _new_filter(self, xy: np.ndarray) -> KalmanFilter:
         """Constant-velocity model, state (x, y, vx, vy) in px and px/frame."""
         kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.inv = _inverse_2x2  # filterpy's hook for the innovation covariance's inverse (2x2 here)
         kf.F = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
         kf.H = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], dtype=float)
         q = Q_discrete_white_noise(dim=2, dt=1.0, var=self.cfg.accel_std_px**2)
@@ -695,8 +732,8 @@ class HandTracker:
         pred = kf.x[:2].copy()
         pred_root = None if self.root is None else self.root + kf.x[2:] * 0.5
         S = kf.H @ kf.P @ kf.H.T + kf.R
-        S_inv = np.linalg.inv(S)
-        gate_px = float(np.sqrt(self.cfg.gate_chi2 * np.max(np.linalg.eigvalsh(S))))
+        S_inv, s_max = _inverse_and_top_eigenvalue_2x2(S)
+        gate_px = float(np.sqrt(self.cfg.gate_chi2 * s_max))
         gate_px = min(max(gate_px, self.cfg.min_gate_px), self.cfg.max_gate_px)
         ox, oy = region[0], region[1]
         shape = (self.height, self.width)
@@ -900,7 +937,7 @@ class HandTracker:
             x0, x1 = max(rx0, int(x - r)), min(region[2], int(x + r) + 2)
             y0, y1 = max(ry0, int(y - r)), min(region[3], int(y + r) + 2)
             if x1 > x0 and y1 > y0:
-                yy, xx = np.mgrid[y0:y1, x0:x1]
+                yy, xx = np.ogrid[y0:y1, x0:x1]
                 sel = ((xx - x) ** 2 + (yy - y) ** 2 <= r * r) & (labels[y0 - ry0:y1 - ry0, x0 - rx0:x1 - rx0] == self._assigned.label)
                 self.skin.adapt(frame_bgr[y0:y1, x0:x1][sel], min_pixels=8, rate=self.cfg.bootstrap_rate if bootstrap else None)
             if self.frames_tracked == self.cfg.bootstrap_frames:
@@ -927,9 +964,28 @@ def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(int)
     w_hand, w_root = 1.0 / cfg.smooth_hand_px**2, 1.0 / cfg.smooth_root_px**2
     jump2 = cfg.smooth_max_jump_px**2
+    # the move costs between the hypotheses of every pair of consecutive frames at once (padded to the most
+    # hypotheses of a frame; the loop below reads only the real ones), the same arithmetic per element
+    T, kmax = len(counts), max(counts, default=0)
+    moves = None
+    if kmax and T > 1:
+        frame_of = np.repeat(np.arange(T), counts)
+        slot = np.arange(len(flat)) - offsets[frame_of]
+        H, R = np.zeros((T, kmax, 2)), np.zeros((T, kmax, 2))
+        HR = np.zeros((T, kmax), bool)
+        H[frame_of, slot], R[frame_of, slot], HR[frame_of, slot] = all_h, all_r, all_hr
+        dh2_all = ((H[:-1, :, None, :] - H[1:, None, :, :]) ** 2).sum(axis=3)
+        dr2_all = ((R[:-1, :, None, :] - R[1:, None, :, :]) ** 2).sum(axis=3)
+        both_all = HR[:-1, :, None] & HR[1:, None, :]
+        one_all = HR[:-1, :, None] != HR[1:, None, :]
+        moves = w_hand * dh2_all + both_all * (w_root * dr2_all) + one_all * cfg.smooth_topology_cost
+        if cfg.smooth_switch_cost > 0:
+            # a truncated quadratic: moving to another blob (an identity switch) costs at most this, so a
+            # path that started on the wrong piece of skin is not held there by the size of the jump back
+            moves = np.minimum(moves, cfg.smooth_switch_cost)
+        moves[dh2_all > jump2] = inf
     costs = np.zeros(1)
-    hands = roots = np.zeros((0, 2))
-    has_root = np.zeros(0, bool)
+    prev_k = 0
     back: list[np.ndarray] = []
     for t, k in enumerate(counts):
         new = np.empty(k + 1)
@@ -943,27 +999,14 @@ def _viterbi_hands(frames_hyps: list, cfg: HandTrackerConfig) -> list[int]:
         else:
             new[0], ptr[0] = stay, 0
         if k:
-            sl = slice(offsets[t], offsets[t + 1])
-            h, r, hr, unary = all_h[sl], all_r[sl], all_hr[sl], all_u[sl]
+            unary = all_u[offsets[t]:offsets[t + 1]]
             trans = np.empty((len(costs), k))
             trans[0] = costs[0] + cfg.smooth_enter_cost
-            if len(hands):
-                dh2 = ((hands[:, None, :] - h[None, :, :]) ** 2).sum(axis=2)
-                dr2 = ((roots[:, None, :] - r[None, :, :]) ** 2).sum(axis=2)
-                both = has_root[:, None] & hr[None, :]
-                one = has_root[:, None] != hr[None, :]
-                move = w_hand * dh2 + both * (w_root * dr2) + one * cfg.smooth_topology_cost
-                if cfg.smooth_switch_cost > 0:
-                    # a truncated quadratic: moving to another blob (an identity switch) costs at most this, so a
-                    # path that started on the wrong piece of skin is not held there by the size of the jump back
-                    move = np.minimum(move, cfg.smooth_switch_cost)
-                move[dh2 > jump2] = inf
-                trans[1:] = costs[1:, None] + move
+            if prev_k:
+                trans[1:] = costs[1:, None] + moves[t - 1, :prev_k, :k]
             ptr[1:] = np.argmin(trans, axis=0)
             new[1:] = trans[ptr[1:], np.arange(k)] + unary
-            hands, roots, has_root = h, r, hr
-        else:
-            hands, roots, has_root = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool)
+        prev_k = k
         back.append(ptr)
         costs = new
     states = [0] * len(frames_hyps)

@@ -26,6 +26,7 @@ when the model has moved noticeably.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -63,8 +64,10 @@ _BIN_BG_CELL = (np.clip((_BIN_RG[:, 0] * BG_LEVELS).astype(int), 0, BG_LEVELS - 
 
 @lru_cache(maxsize=8)
 def _usable_bins(lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
-    """Lookup-table bins with a reliable chromaticity (intensity within [lo, hi], not grey): indices and their (r, g)."""
+    """Lookup-table bins with a reliable chromaticity (intensity within [lo, hi], not grey): indices and their
+    (r, g), ordered by r (so the bins of an r interval are one slice)."""
     idx = np.nonzero((_BIN_SUM >= lo) & (_BIN_SUM <= hi) & (_BIN_SAT >= MIN_SATURATION))[0]
+    idx = idx[np.argsort(_BIN_RG32[idx, 0], kind="stable")]
     return idx, np.ascontiguousarray(_BIN_RG32[idx])
 
 
@@ -135,15 +138,29 @@ class AdaptiveSkinModel:
     # -- model --------------------------------------------------------------
 
     def _clamped(self, cov: np.ndarray) -> np.ndarray:
-        vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-        vals = np.clip(vals, self.min_std**2, self.max_std**2)
-        return (vecs * vals) @ vecs.T
+        """``cov`` (symmetrised) with its eigenvalues clipped to [min_std^2, max_std^2] (closed form for 2x2)."""
+        a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
+        lo, hi = self.min_std**2, self.max_std**2
+        half, root = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+        l1, l2 = half - root, half + root  # ascending
+        if lo <= l1 and l2 <= hi:
+            return np.array([[a, b], [b, c]])
+        if b == 0.0:
+            v2 = np.array([1.0, 0.0]) if a >= c else np.array([0.0, 1.0])
+        else:
+            v2 = np.array([b, l2 - a])
+            v2 /= math.hypot(v2[0], v2[1])
+        v1 = np.array([-v2[1], v2[0]])
+        l1, l2 = min(max(l1, lo), hi), min(max(l2, lo), hi)
+        return l1 * np.outer(v1, v1) + l2 * np.outer(v2, v2)
 
     def mahalanobis2(self, chroma: np.ndarray) -> np.ndarray:
         """Squared Mahalanobis distance of (n, 2) chroma values to the skin Gaussian."""
         d = np.asarray(chroma, dtype=float).reshape(-1, 2) - self.mean
-        inv = np.linalg.inv(self.cov)
-        return np.einsum("ni,ij,nj->n", d, inv, d)
+        (a, b), (_, c) = self.cov
+        det = a * c - b * b
+        dx, dy = d[:, 0], d[:, 1]
+        return (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
 
     def adapt(self, bgr_pixels: np.ndarray, min_pixels: int = 20, rate: float | None = None) -> bool:
         """Blend the chroma statistics of the tracked hand's pixels into the model.
@@ -162,7 +179,8 @@ class AdaptiveSkinModel:
             return False
         a = self.learning_rate if rate is None else float(rate)
         m_obs = chroma.mean(axis=0)
-        c_obs = np.cov(chroma, rowvar=False)
+        dev = chroma - m_obs
+        c_obs = dev.T @ dev / max(len(dev) - 1, 1)  # np.cov's estimate (ddof 1), without its overhead
         mean = (1 - a) * self.mean + a * m_obs
         if self.anchor is not None:
             off = mean - self.anchor
@@ -225,6 +243,10 @@ class AdaptiveSkinModel:
     def _build_lut(self) -> np.ndarray:
         usable, rg = _usable_bins(*self.intensity_range)
         inv = np.linalg.inv(self.cov)
+        # only bins whose r can be inside the gate: |r - mean_r| <= max_mahalanobis * std_r bounds the ellipse
+        reach = self.max_mahalanobis * math.sqrt(max(float(self.cov[0, 0]), 0.0)) * 1.001 + 1e-6
+        lo, hi = rg[:, 0].searchsorted([self.mean[0] - reach, self.mean[0] + reach])
+        usable, rg = usable[lo:hi], rg[lo:hi]
         dx = rg[:, 0] - np.float32(self.mean[0])
         dy = rg[:, 1] - np.float32(self.mean[1])
         d2 = np.float32(inv[0, 0]) * dx * dx + np.float32(2.0 * inv[0, 1]) * dx * dy + np.float32(inv[1, 1]) * dy * dy
@@ -263,20 +285,23 @@ def clean_mask(mask: np.ndarray, open_size: int = 3, close_size: int = 5) -> np.
     """Morphological opening (drops speckle noise) then closing (fills small holes)."""
     out = mask
     if open_size > 1:
-        out = cv2.morphologyEx(out, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (open_size, open_size)))
+        out = cv2.morphologyEx(out, cv2.MORPH_OPEN, _kernel(cv2.MORPH_RECT, open_size))
     if close_size > 1:
-        out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_size, close_size)))
+        out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, _kernel(cv2.MORPH_ELLIPSE, close_size))
     return out
+
+
+@lru_cache(maxsize=16)
+def _kernel(shape: int, size: int) -> np.ndarray:
+    return cv2.getStructuringElement(shape, (size, size))
 
 
 def find_blobs(mask: np.ndarray, min_area: int) -> tuple[np.ndarray, list[Blob]]:
     """Connected components (8-connected) of at least ``min_area`` pixels: (label image, blobs by area, largest first)."""
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
-    blobs = [
-        Blob(i, int(stats[i, cv2.CC_STAT_AREA]), tuple(int(v) for v in stats[i, :4]), cents[i].astype(float))
-        for i in range(1, n)
-        if stats[i, cv2.CC_STAT_AREA] >= min_area
-    ]
+    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_area) + 1
+    rows, centres = stats[big].tolist(), cents[big].astype(float)
+    blobs = [Blob(int(i), r[cv2.CC_STAT_AREA], (r[0], r[1], r[2], r[3]), c) for i, r, c in zip(big, rows, centres)]
     blobs.sort(key=lambda b: -b.area)
     return labels, blobs
 
@@ -318,6 +343,17 @@ def median_scene(frames: list[np.ndarray], skin: "AdaptiveSkinModel | None" = No
         scene = np.take_along_axis(stack, np.broadcast_to(mid, (1,) + stack.shape[1:]), axis=0)[0]
         return scene.astype(np.float32)
     return np.median(stack, axis=0).astype(np.float32)
+
+
+@lru_cache(maxsize=16)
+def _gain_bands(width: int, stride: int, bands: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
+    """The sampled columns of :meth:`StaticSceneModel.observe`, the band edges (indices into them), the bands'
+    widths, whether all are equal, and each band's mean column (the same for every frame of a size)."""
+    cols = np.arange(stride // 2, width, stride)
+    edges = np.linspace(0, len(cols), bands + 1).astype(int)
+    widths = np.diff(edges)
+    centres = np.array([cols[edges[k]:edges[k + 1]].mean() if edges[k + 1] > edges[k] else np.nan for k in range(bands)])
+    return cols, edges, widths, bool(np.all(widths == widths[0])), centres
 
 
 @lru_cache(maxsize=16)
@@ -412,23 +448,20 @@ class StaticSceneModel:
         b = np.ascontiguousarray(self.scene[s // 2::s, s // 2::s])
         ratio = f / np.maximum(b, 1.0)
         ok = np.minimum(np.minimum(b[:, :, 0], b[:, :, 1]), b[:, :, 2]) > 20.0  # (a reduction over the short last axis is slow)
-        cols = np.arange(s // 2, W, s)
-        edges = np.linspace(0, len(cols), self.gain_bands + 1).astype(int)
+        cols, edges, width, equal, band_centres = _gain_bands(W, s, self.gain_bands)
         counts = np.add.reduceat(ok.sum(axis=0), edges[:-1]) if len(cols) else np.zeros(0, int)
         bands = np.nonzero(counts >= 20)[0]
         if not len(bands):
             return
         # per band and channel, the upper median of the valid ratios: invalid ones sort last
-        width = np.diff(edges)
-        if np.all(width == width[0]):
+        if equal:
             r = np.where(ok[:, :, None], ratio, np.inf).reshape(ratio.shape[0], self.gain_bands, width[0], 3)
             r = np.sort(r.transpose(1, 0, 2, 3).reshape(self.gain_bands, -1, 3), axis=1)
             values = r[bands, counts[bands] // 2]
         else:
             values = np.array([np.partition(ratio[:, edges[k]:edges[k + 1]][ok[:, edges[k]:edges[k + 1]]], counts[k] // 2, axis=0)[counts[k] // 2]
                                for k in bands])
-        centres = np.array([cols[edges[k]:edges[k + 1]].mean() for k in bands])
-        lo, hi, w = _interp_weights(W, tuple(centres.tolist()))
+        lo, hi, w = _interp_weights(W, tuple(band_centres[bands].tolist()))
         self.gain = (values[lo] * (1.0 - w) + values[hi] * w).astype(np.float32)
 
     def _difference(self, frame: np.ndarray, x0: int, y0: int, gain: np.ndarray | None) -> np.ndarray:
