@@ -63,12 +63,12 @@ _BIN_BG_CELL = (np.clip((_BIN_RG[:, 0] * BG_LEVELS).astype(int), 0, BG_LEVELS - 
                 + np.clip((_BIN_RG[:, 1] * BG_LEVELS).astype(int), 0, BG_LEVELS - 1))
 
 @lru_cache(maxsize=8)
-def _usable_bins(lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
-    """Lookup-table bins with a reliable chromaticity (intensity within [lo, hi], not grey): indices and their
-    (r, g), ordered by r (so the bins of an r interval are one slice)."""
+def _usable_bins(lo: int, hi: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lookup-table bins with a reliable chromaticity (intensity within [lo, hi], not grey): indices, their
+    (r, g) and their r alone (contiguous, for searchsorted), ordered by r (the bins of an r interval are one slice)."""
     idx = np.nonzero((_BIN_SUM >= lo) & (_BIN_SUM <= hi) & (_BIN_SAT >= MIN_SATURATION))[0]
     idx = idx[np.argsort(_BIN_RG32[idx, 0], kind="stable")]
-    return idx, np.ascontiguousarray(_BIN_RG32[idx])
+    return idx, np.ascontiguousarray(_BIN_RG32[idx]), np.ascontiguousarray(_BIN_RG32[idx, 0])
 
 
 #: A generic skin prior in (r, g): the skin locus of many skin tones under
@@ -241,11 +241,11 @@ class AdaptiveSkinModel:
         return self._lut
 
     def _build_lut(self) -> np.ndarray:
-        usable, rg = _usable_bins(*self.intensity_range)
+        usable, rg, r_sorted = _usable_bins(*self.intensity_range)
         inv = np.linalg.inv(self.cov)
         # only bins whose r can be inside the gate: |r - mean_r| <= max_mahalanobis * std_r bounds the ellipse
         reach = self.max_mahalanobis * math.sqrt(max(float(self.cov[0, 0]), 0.0)) * 1.001 + 1e-6
-        lo, hi = rg[:, 0].searchsorted([self.mean[0] - reach, self.mean[0] + reach])
+        lo, hi = r_sorted.searchsorted([self.mean[0] - reach, self.mean[0] + reach])
         usable, rg = usable[lo:hi], rg[lo:hi]
         dx = rg[:, 0] - np.float32(self.mean[0])
         dy = rg[:, 1] - np.float32(self.mean[1])
