@@ -345,6 +345,10 @@ def median_scene(frames: list[np.ndarray], skin: "AdaptiveSkinModel | None" = No
     return np.median(stack, axis=0).astype(np.float32)
 
 
+#: cv2.transform's matrix summing the B, G, R channels
+_CHANNEL_SUM = np.ones((1, 3), np.float32)
+
+
 @lru_cache(maxsize=16)
 def _gain_bands(width: int, stride: int, bands: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, np.ndarray]:
     """The sampled columns of :meth:`StaticSceneModel.observe`, the band edges (indices into them), the bands'
@@ -469,8 +473,8 @@ class StaticSceneModel:
         ref = self.scene[y0:y0 + h, x0:x0 + w]
         if gain is not None:
             ref = ref * gain[x0:x0 + w][None, :, :]
-        diff = cv2.absdiff(frame.astype(np.float32), ref)
-        return cv2.transform(diff, np.ones((1, 3), np.float32))
+        diff = cv2.absdiff(frame if frame.dtype == np.float32 else frame.astype(np.float32), ref)
+        return cv2.transform(diff, _CHANNEL_SUM)
 
     def foreground(self, frame: np.ndarray, x0: int = 0, y0: int = 0, gain: np.ndarray | None = None) -> np.ndarray:
         """uint8 0/255 foreground mask of ``frame`` (a crop whose top-left pixel is (x0, y0) in the full frame).
@@ -483,7 +487,7 @@ class StaticSceneModel:
         h, w = frame.shape[:2]
         total = self._difference(frame, x0, y0, g)
         limit = self.threshold + self.spread_factor * self.spread[y0:y0 + h, x0:x0 + w]
-        return (total > limit).astype(np.uint8) * 255
+        return cv2.compare(total, limit, cv2.CMP_GT)  # 255 where total > limit
 
     def update(self, frame: np.ndarray, claimed: np.ndarray | None = None, still: np.ndarray | None = None) -> None:
         """Blend ``frame`` into the scene except on ``claimed`` (full-frame uint8 mask of the tracked arm, or None).
@@ -496,7 +500,7 @@ class StaticSceneModel:
             return
         norm = frame.astype(np.float32) / self.gain[None, :, :]
         total = self._difference(norm, 0, 0, None)
-        fg = (total > self.threshold + self.spread_factor * self.spread).astype(np.uint8) * 255
+        fg = cv2.compare(total, self.threshold + self.spread_factor * self.spread, cv2.CMP_GT)
         free = np.full(fg.shape, 255, np.uint8) if claimed is None else cv2.bitwise_not(claimed)
         background = cv2.bitwise_and(cv2.bitwise_not(fg), free)
         cv2.accumulateWeighted(total, self.spread, self.rate, background)
