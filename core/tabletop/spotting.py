@@ -510,7 +510,8 @@ class LoopParticleFilter:
                 u = r.random()
                 s[1] = next((k for k in range(len(ct)) if u < ct[k]), len(ct) - 1)
                 if p.scaling:
-                    s[3] = [min(max(v + r.gauss(0.0, p.sigma_theta), p.theta_low), p.theta_high) for v in s[3]]
+                    lo, hi = p.theta_low, p.theta_high  # reflected at the borders, as _reflect does
+                    s[3] = [max(hi - abs((hi - lo) - abs(v + r.gauss(0.0, p.sigma_theta) - lo)), lo) for v in s[3]]
             s[2] = r.random() < t.endprob[s[0], s[1]]
             if p.emission == "mixture" and t.log_mix is not None:
                 terms = []
