@@ -208,3 +208,21 @@ def test_mixture_emission_is_the_scaled_semi_continuous_density(hmms):
         assert got[n] == pytest.approx(want, abs=1e-3)  # float32 densities
     with pytest.raises(ValueError, match="emission"):
         ParticleFilter(tables, FilterParams(emission="codebook"), np.random.default_rng(0))
+
+
+def test_a_snapshot_is_not_changed_by_later_steps(hmms):
+    # snapshots share the filter's arrays instead of copying them: the filter must never write them again
+    tables = SpotterTables.build(hmms, ["approach", "leave"])
+    x, y = _segment("leave", 14, np.random.default_rng(6))
+    pf = ParticleFilter(tables, FilterParams(n_particles=200, n_fresh=10), np.random.default_rng(0))
+    pf.reset()
+    kept = []
+    for t in range(len(x)):
+        if t == 7:
+            pf.reset()  # a new segment in the middle
+        pf.step(x[t], int(y[t]))
+        snap = pf.snapshot()
+        kept.append((snap, [a.copy() for a in (snap.model, snap.state, snap.weight, snap.theta, snap.terminal)]))
+    for snap, arrays in kept:
+        for now, then in zip((snap.model, snap.state, snap.weight, snap.theta, snap.terminal), arrays):
+            assert np.array_equal(now, then)

@@ -253,6 +253,7 @@ class ParticleFilter:
         self.prior_cum = np.cumsum(np.full(tables.n_models, 1.0 / tables.n_models))
         self.restart_cum = self.prior_cum
         self.first_step = True
+        self._fresh_places = np.arange(N - params.n_fresh, N)
         # how far into a primitive a restart may begin (start_spread / restart_spread), per primitive
         self._reach = {spread: np.maximum(1, np.ceil(spread * tables.n_states)).astype(np.int64) for spread in (params.start_spread, params.restart_spread)}
 
@@ -267,8 +268,9 @@ class ParticleFilter:
         Zeros forbid a primitive.
         """
         self.started = False
-        self.term[:] = True
-        self.weight[:] = 1.0 / self.params.n_particles
+        N = self.params.n_particles
+        self.term = np.ones(N, dtype=bool)  # new arrays, never written in place: a snapshot keeps the old ones
+        self.weight = np.full(N, 1.0 / N)
         self.prior_cum = self._cum(prior)
         self.set_restart_prior(restart_prior)
 
@@ -293,18 +295,22 @@ class ParticleFilter:
 
     def select(self) -> None:
         """Select step: N - M particles by weight, M fresh (marked terminal so predict re-initialises them)."""
+        # every step makes new particle arrays (gathers, copies), which it may then write in place:
+        # the arrays of an earlier snapshot are never changed, so a snapshot need not copy them
         N, M = self.params.n_particles, self.params.n_fresh
         if not self.started:
-            self.term[:] = True
+            self.term = np.ones(N, dtype=bool)
+            self.prim, self.theta = self.prim.copy(), self.theta.copy()
             self.started = True
             self.first_step = True
             return
         self.first_step = False
-        idx = systematic_resample(self.weight, N - M, self.rng)
-        self.prim[: N - M] = self.prim.take(idx)
-        self.flat[: N - M] = self.flat.take(idx)
-        self.term[: N - M] = self.term.take(idx)
-        self.theta[: N - M] = np.take(self.theta, idx, axis=0)  # take: a few times faster than fancy indexing on (N, D)
+        # the selected particles first, the M fresh ones keep their places (predict re-initialises them)
+        src = np.concatenate((systematic_resample(self.weight, N - M, self.rng), self._fresh_places))
+        self.prim = self.prim.take(src)
+        self.flat = self.flat.take(src)
+        self.term = self.term.take(src)
+        self.theta = np.take(self.theta, src, axis=0)  # take: a few times faster than fancy indexing on (N, D)
         self.term[N - M :] = True
 
     def predict(self) -> None:
@@ -426,9 +432,9 @@ class ParticleFilter:
         return self.end_probability()
 
     def snapshot(self) -> ParticleSnapshot:
+        # no copies: the filter never writes these arrays again (see select)
         return ParticleSnapshot(
-            model_names=list(self.tables.names), model=self.prim.copy(), state=self.state, weight=self.weight.copy(),
-            theta=self.theta.copy(), terminal=self.term.copy(),
+            model_names=list(self.tables.names), model=self.prim, state=self.state, weight=self.weight, theta=self.theta, terminal=self.term,
         )
 
 
