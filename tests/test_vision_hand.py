@@ -540,25 +540,23 @@ def _random_spd_2x2(rng: np.random.Generator, k: int) -> np.ndarray:
 def test_closed_form_2x2_helpers_agree_with_numpy_linalg():
     # the tracker's per-frame 2x2 algebra in closed form: the same eigen axis (sign included, so a blob's
     # end 0 stays the same end), eigenvalues, inverse and clamped covariance as numpy.linalg's
-    from core.vision.hand_tracker import _inverse_2x2, _inverse_and_top_eigenvalue_2x2, _principal_axis_2x2
+    from core.vision.skin import inverse_2x2, symmetric_eigen_2x2
 
     rng = np.random.default_rng(3)
     skin = AdaptiveSkinModel()
     for k in range(2000):
         C = _random_spd_2x2(rng, k)
         vals, vecs = np.linalg.eigh(C)
-        small, large, axis = _principal_axis_2x2(C)
+        small, large, axis = symmetric_eigen_2x2(C[0, 0], C[0, 1], C[1, 1])
         assert np.allclose([small, large], vals, rtol=1e-9, atol=1e-12 * vals[1])
         assert np.allclose(axis, vecs[:, 1], atol=1e-9)
-        inv, top = _inverse_and_top_eigenvalue_2x2(C)
-        assert np.allclose(inv, np.linalg.inv(C), rtol=1e-7) and np.isclose(top, vals[1], rtol=1e-9)
-        assert np.allclose(_inverse_2x2(C), np.linalg.inv(C), rtol=1e-7)
+        assert np.allclose(inverse_2x2(C), np.linalg.inv(C), rtol=1e-7)
         cov = C * 1e-4
         w, v = np.linalg.eigh(cov)
         want = (v * np.clip(w, skin.min_std**2, skin.max_std**2)) @ v.T
         assert np.allclose(skin._clamped(cov), want, rtol=1e-7, atol=1e-15)
     with pytest.raises(np.linalg.LinAlgError):
-        _inverse_2x2(np.zeros((2, 2)))
+        inverse_2x2(np.zeros((2, 2)))
 
 
 def test_skin_lookup_table_equals_the_full_gate_computation():

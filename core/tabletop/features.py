@@ -20,7 +20,6 @@ computing them online.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Optional
 

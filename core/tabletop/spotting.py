@@ -188,7 +188,6 @@ class CumulativeBand:
     lead: np.ndarray  # (R,) offset + columns at 0
     values: tuple[np.ndarray, ...]  # W arrays (R,), 2 where a row has fewer distinct values
     counts: tuple[Optional[np.ndarray], ...]  # W arrays (R,); None where every row's value is held by one column
-    size: int  # K
 
     def draw(self, rows: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``offset[row] + #{c: cum[row, c] <= u}`` for each (row, uniform) pair."""
@@ -218,7 +217,7 @@ def cumulative_band(cum_rows: np.ndarray, offsets: Optional[np.ndarray] = None) 
         counts[: len(c), i] = c
     # a padded slot (value 2) never counts, so its count does not matter: 1 there keeps the one-column case
     unit = [bool(np.all((c == 1) | (v >= 2.0))) for v, c in zip(values, counts)]
-    return CumulativeBand(lead, tuple(values), tuple(None if u else c for u, c in zip(unit, counts)), K)
+    return CumulativeBand(lead, tuple(values), tuple(None if u else c for u, c in zip(unit, counts)))
 
 
 def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

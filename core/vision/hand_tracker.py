@@ -68,7 +68,7 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
-from .skin import AdaptiveSkinModel, Blob, StaticSceneModel, clean_mask, find_blobs, median_scene
+from .skin import AdaptiveSkinModel, Blob, StaticSceneModel, clean_mask, find_blobs, inverse_2x2, median_scene, symmetric_eigen_2x2
 
 
 class TrackStatus(str, enum.Enum):
@@ -208,41 +208,6 @@ class ArmGeometry:
     pixels: Optional[np.ndarray] = None  # (N, 2) full-frame x, y of the blob's pixels
 
 
-def _inverse_2x2(S: np.ndarray) -> np.ndarray:
-    """Inverse of a 2x2 matrix in closed form (numpy.linalg.inv where it is singular, to raise as before)."""
-    a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
-    det = a * d - b * c
-    if det == 0.0 or not math.isfinite(det):
-        return np.linalg.inv(S)
-    return np.array([[d / det, -b / det], [-c / det, a / det]])
-
-
-def _inverse_and_top_eigenvalue_2x2(S: np.ndarray) -> tuple[np.ndarray, float]:
-    """Inverse and largest eigenvalue of a symmetric positive definite 2x2 matrix in closed form
-    (the innovation covariance of every tracked frame: numpy.linalg's per-call cost dominates at this size)."""
-    a, b, c = float(S[0, 0]), 0.5 * float(S[0, 1] + S[1, 0]), float(S[1, 1])
-    det = a * c - b * b
-    if not det > 0:
-        return np.linalg.inv(S), float(np.max(np.linalg.eigvalsh(S)))
-    inv = np.array([[c / det, -b / det], [-b / det, a / det]])
-    return inv, 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
-
-
-def _principal_axis_2x2(cov: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """Eigenvalues (ascending) and the unit eigenvector of the larger one of a symmetric 2x2 matrix, in closed
-    form (a blob's pixel covariance, several times per frame), with the eigenvector's sign as LAPACK's
-    ``numpy.linalg.eigh`` gives it, so which end of a blob is end 0 does not change."""
-    a, b, c = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
-    half, root = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
-    small, large = half - root, half + root
-    if b == 0.0:
-        return (c, a, np.array([1.0, 0.0])) if a > c else (a, c, np.array([0.0, 1.0]))
-    # the better-conditioned of the two forms, signed as LAPACK's: y > 0 for a <= c, x < 0 for a > c
-    v = np.array([b, large - a]) if a <= c else np.array([c - large, -b])
-    v /= math.hypot(v[0], v[1])
-    return small, large, v
-
-
 def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], cfg: HandTrackerConfig,
                  offset: tuple[int, int] = (0, 0)) -> ArmGeometry:
     """Both candidate hand points of a skin blob (see :class:`ArmGeometry`).
@@ -263,7 +228,7 @@ def arm_geometry(labels: np.ndarray, blob: Blob, image_shape: tuple[int, int], c
     c = pts.sum(axis=0) / len(pts)  # = pts.mean(axis=0), without its per-call overhead
     d = pts - c
     cov = d.T @ d / len(pts)
-    small, large, axis = _principal_axis_2x2(cov)
+    small, large, axis = symmetric_eigen_2x2(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1]))
     if large <= cfg.elongation_min**2 * max(small, 1e-9):
         return ArmGeometry(blob, c, np.stack([c, c]), (False, False), False, r_max, 0.0, (r_max, r_max), pts)
     s = d @ axis
@@ -434,7 +399,7 @@ class HandTracker:
     def _new_filter(self, xy: np.ndarray) -> KalmanFilter:
         """Constant-velocity model, state (x, y, vx, vy) in px and px/frame."""
         kf = KalmanFilter(dim_x=4, dim_z=2)
-        kf.inv = _inverse_2x2  # filterpy's hook for the innovation covariance's inverse (2x2 here)
+        kf.inv = inverse_2x2  # filterpy's hook for the innovation covariance's inverse (2x2 here)
         kf.F = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
         kf.H = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], dtype=float)
         q = Q_discrete_white_noise(dim=2, dt=1.0, var=self.cfg.accel_std_px**2)
@@ -732,7 +697,8 @@ class HandTracker:
         pred = kf.x[:2].copy()
         pred_root = None if self.root is None else self.root + kf.x[2:] * 0.5
         S = kf.H @ kf.P @ kf.H.T + kf.R
-        S_inv, s_max = _inverse_and_top_eigenvalue_2x2(S)
+        S_inv = inverse_2x2(S)
+        s_max = symmetric_eigen_2x2(float(S[0, 0]), 0.5 * float(S[0, 1] + S[1, 0]), float(S[1, 1]))[1]
         gate_px = float(np.sqrt(self.cfg.gate_chi2 * s_max))
         gate_px = min(max(gate_px, self.cfg.min_gate_px), self.cfg.max_gate_px)
         ox, oy = region[0], region[1]

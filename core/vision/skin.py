@@ -85,6 +85,29 @@ def to_chroma(bgr_pixels: np.ndarray) -> np.ndarray:
     return rg_chromaticity(bgr_pixels)[0]
 
 
+def inverse_2x2(S: np.ndarray) -> np.ndarray:
+    """Inverse of a 2x2 matrix in closed form (numpy.linalg.inv where it is singular, to raise as it does):
+    numpy.linalg's per-call cost dominates at this size, and the trackers invert one per frame."""
+    a, b, c, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 0]), float(S[1, 1])
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        return np.linalg.inv(S)
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
+
+
+def symmetric_eigen_2x2(a: float, b: float, c: float) -> tuple[float, float, np.ndarray]:
+    """Eigenvalues (ascending) of the symmetric matrix [[a, b], [b, c]] and the unit eigenvector of the larger,
+    in closed form, the vector signed as LAPACK's ``numpy.linalg.eigh`` signs it (y > 0 where a <= c, x < 0
+    otherwise), so a blob's principal axis points the same way as before."""
+    half, root = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    small, large = half - root, half + root
+    if b == 0.0:
+        return (c, a, np.array([1.0, 0.0])) if a > c else (a, c, np.array([0.0, 1.0]))
+    v = np.array([b, large - a]) if a <= c else np.array([c - large, -b])  # the better-conditioned form
+    v /= math.hypot(v[0], v[1])
+    return small, large, v
+
+
 @dataclass
 class AdaptiveSkinModel:
     """Gaussian skin model in normalised (r, g) with a background histogram, both adapted online.
@@ -138,18 +161,12 @@ class AdaptiveSkinModel:
     # -- model --------------------------------------------------------------
 
     def _clamped(self, cov: np.ndarray) -> np.ndarray:
-        """``cov`` (symmetrised) with its eigenvalues clipped to [min_std^2, max_std^2] (closed form for 2x2)."""
+        """``cov`` (symmetrised) with its eigenvalues clipped to [min_std^2, max_std^2]."""
         a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
         lo, hi = self.min_std**2, self.max_std**2
-        half, root = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
-        l1, l2 = half - root, half + root  # ascending
+        l1, l2, v2 = symmetric_eigen_2x2(a, b, c)
         if lo <= l1 and l2 <= hi:
             return np.array([[a, b], [b, c]])
-        if b == 0.0:
-            v2 = np.array([1.0, 0.0]) if a >= c else np.array([0.0, 1.0])
-        else:
-            v2 = np.array([b, l2 - a])
-            v2 /= math.hypot(v2[0], v2[1])
         v1 = np.array([-v2[1], v2[0]])
         l1, l2 = min(max(l1, lo), hi), min(max(l2, lo), hi)
         return l1 * np.outer(v1, v1) + l2 * np.outer(v2, v2)
