@@ -267,6 +267,29 @@ def test_ablation_command_scores_one_setting(tabletop_small, tmp_path):
     assert stop.value.code == 2
 
 
+def test_ablation_rule_overrides_replace_the_calibrated_rule(model):
+    """--rule [PERSON:]PRIMITIVE=RULE sets every variant of that primitive, for that person only; bad items name themselves."""
+    import copy
+
+    from core.tabletop.ablation import override_rules, parse_rule_overrides
+
+    assert parse_rule_overrides(["p1:pour/cup=exit", "water/plant=mean"]) == [("p1", "pour/cup", "exit"), (None, "water/plant", "mean")]
+    for bad, why in (("pour/cup", "expected"), ("pour/cup=sometimes", "rule must be one of"), ("p1:cup=exit", "expected")):
+        with pytest.raises(ValueError, match=why):
+            parse_rule_overrides([bad])
+    m = copy.deepcopy(model)
+    before = dict(m.detection_rule_)
+    pours = [n for n in before if reported_symbol(n) == "pour/cup"]
+    assert pours
+    override_rules(m, "p2", parse_rule_overrides(["p1:pour/cup=last"]))
+    assert m.detection_rule_ == before  # another person's override
+    override_rules(m, "p1", parse_rule_overrides(["p1:pour/cup=last"]))
+    assert all(m.detection_rule_[n] == "last" for n in pours)
+    assert all(m.detection_rule_[n] == r for n, r in before.items() if n not in pours)
+    with pytest.raises(ValueError, match="no calibrated primitive 'fly/kite'"):
+        override_rules(m, "p1", parse_rule_overrides(["fly/kite=peak"]))
+
+
 def test_ablation_over_several_seeds_reports_mean_and_range():
     from core.tabletop.ablation import summarise_seeds
 
