@@ -283,7 +283,7 @@ def _markdown(meta: dict[str, Any], reports: dict[str, Any]) -> str:
         L.append(f"Scaling changes the overall PER from {_pct(on['per'])}% to {_pct(o['per'])}% "
                  f"({(on['per'] - o['per']) / on['per'] * 100:.1f}% relative; paper: 27.8% -> 21.0%, 24.5% relative).")
         L.append("")
-        L.append("These are one run at one seed.  The same protocol's primitive PER moves by about 2 points with the seed "
+        L.append("These are one run at one seed.  The same protocol's primitive PER moves by about 4 points with the seed "
                  "(`python -m core.tabletop.ablation DATA --seed 1 2 3 4` prints the spread; measured figures, and the task ER "
                  "at seeds 1-3, in docs/tabletop.md, \"Known gaps\", round 11).")
         L.append("")
