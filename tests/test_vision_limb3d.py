@@ -121,6 +121,23 @@ def test_two_hypothesis_tracker_follows_the_limb_through_the_lighting_step(clip)
     assert tracker.redetections == 0
 
 
+def test_a_lost_loser_is_re_seeded_on_the_winner_at_once(clip):
+    """The second hypothesis put 20 cm off the limb separates badly: it restarts on the winner in that frame,
+    not after reseed_frames frames (a fast reversal that outran one motion model must not leave one live track)."""
+    sim, T, frames, evidence, cfg = clip
+    far = {}
+    for at_once in (True, False):
+        tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0], evidence, L.LimbFitConfig(background_frames=16, reseed_when_lost=at_once))
+        tracker.step(frames[0])
+        tracker.hyps[1].pose = tracker.hyps[1].pose + np.array([0.0, 0.20, 0.0])
+        tracker.hyps[1].velocity = np.zeros((3, 3))
+        pose = tracker.step(frames[1])
+        assert tracker.winner == 0 and np.linalg.norm(pose[1] - T[1, 1]) < 0.02
+        far[at_once] = float(np.max(np.linalg.norm(tracker.hyps[1].pose - pose, axis=1)))
+    assert far[True] < 1e-9  # re-seeded: the winner's pose
+    assert far[False] > 0.06  # the old rule waits for reseed_frames frames behind
+
+
 def test_coarse_initialisation_finds_the_limb(clip):
     sim, truth, frames, evidence, cfg = clip
     ev = evidence.frame(frames[0])

@@ -128,6 +128,9 @@ class LimbFitConfig:
     # tracking
     reseed_frames: int = 3  # loser re-seeded after this many frames far behind the winner
     reseed_distance_m: float = 0.06
+    # ... or at once when it is far behind and separates below lost_score while the winner does not: it has
+    # lost the limb (a fast reversal outran its motion model), and waiting would leave a single live hypothesis
+    reseed_when_lost: bool = True
     lost_score: float = 0.35  # region separation below which the winner is taken as lost ...
     lost_frames: int = 3  # ... for this many frames in a row: re-detect
     lost_ratio: float = 0.85  # ... or below this share of its typical separation over the last frames
@@ -1158,7 +1161,8 @@ class LimbTracker:
                 continue
             far = float(np.max(np.linalg.norm(hyp.pose - win.pose, axis=1)))
             hyp.behind = hyp.behind + 1 if far > cfg.reseed_distance_m else 0
-            if hyp.behind >= cfg.reseed_frames:
+            lost = cfg.reseed_when_lost and hyp.behind > 0 and hyp.score < cfg.lost_score <= win.score
+            if hyp.behind >= cfg.reseed_frames or lost:
                 hyp.pose, hyp.velocity, hyp.behind = win.pose.copy(), win.velocity.copy(), 0
         self.last_score = win.score
         if cfg.distractor_every > 0 and self.frame_index % cfg.distractor_every == 0 and self.low_frames == 0 and win.score >= cfg.distractor_min_score:
