@@ -94,6 +94,9 @@ class HandTrackerConfig:
     min_gate_px: float = 6.0  # the gate is never smaller than this radius
     max_gate_px: float = 40.0  # ... nor larger, however long the filter coasted
     max_coast: int = 12  # frames the filter coasts through an occlusion before the track is lost
+    # a blob found again after coasting, farther than this from the prediction, restarts the filter there at
+    # rest: the jump is where the hand went while unseen, not a velocity (read as one, it sends the gate away)
+    refound_restart_px: float = 6.0
     confirm_frames: int = 3  # consecutive detections before a candidate becomes the track
     min_motion_px: float = 3.0  # ... over which it must move this far (net): still things are not the hand ...
     min_motion_fraction: float = 0.6  # ... and change this much of its area (summed over frames, frame differencing)
@@ -734,7 +737,8 @@ class HandTracker:
             _, g, i = best
             i = self._check_end_swap(g, i)
             z = g.ends[i]
-            if self._swapped:
+            jumped = self.coast > 0 and float(np.hypot(*(z - pred))) > self.cfg.refound_restart_px
+            if self._swapped or jumped:
                 kf.x[:2] = z
                 kf.x[2:] = 0.0
                 kf.P = np.diag([self.cfg.meas_std_px**2] * 2 + [10.0**2] * 2)
