@@ -127,6 +127,28 @@ def test_tracker_follows_hand_ignores_distractor_and_survives_occlusion():
     assert first == 0 and kept == n - len(occl)
 
 
+def test_a_hand_found_again_far_from_the_prediction_restarts_the_filter_at_rest():
+    """Hidden for 3 frames, the hand reappears 25 px beyond the coasting prediction and turns back: read as a
+    velocity, that jump sends the gate away and the hand is lost; restarted at rest, the track follows it."""
+    bg = textured_background(9)
+    xs = [100.0 + 2 * i for i in range(30)] + [None] * 3 + [195.0 - 5 * k for k in range(23)]
+    frames, path = [], []
+    for i, x in enumerate(xs):
+        hidden = x is None
+        path.append((170.0 if hidden else x, 120.0))
+        frames.append(draw_scene(bg, path[-1], distractor_xy=None, occluder=(130, 80, 200, 160) if hidden else None, noise_seed=i))
+    scene = median_scene([frames[i] for i in scene_sample_frames(len(frames))], AdaptiveSkinModel())
+    errors = {}
+    for restart_px in (HandTrackerConfig().refound_restart_px, 1e9):  # 1e9: the jump always goes into the velocity
+        tracker = HandTracker(W, H, config=HandTrackerConfig(refound_restart_px=restart_px), scene=scene)
+        obs = [tracker.step(f) for f in frames]
+        assert obs[33].status == TrackStatus.REFOUND
+        errors[restart_px] = [np.inf if o.xy is None or not o.measured else float(np.linalg.norm(np.subtract(o.xy, path[i])))
+                              for i, o in enumerate(obs)][33:]
+    assert max(errors[HandTrackerConfig().refound_restart_px]) < 3.0
+    assert min(errors[1e9][1:12]) > 8.0  # the old behaviour: coasting away from the hand (then lost, found later by the search)
+
+
 def test_distractor_next_to_the_path_does_not_steal_the_track():
     """The hand passes close to a still skin-coloured blob and then leaves the image."""
     n = 50
