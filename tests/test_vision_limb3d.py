@@ -167,6 +167,25 @@ def test_lost_track_is_re_detected(clip):
     assert np.max(err) < 0.04
 
 
+def test_after_a_re_detection_replaced_the_track_a_new_loss_is_looked_at_without_waiting(clip):
+    """redetect_every spaces out looks that found nothing better; a track just replaced by a detection
+    that is lost again is re-detected once the loss has lasted lost_frames."""
+    sim, T, frames, evidence, cfg = clip
+    cfg = L.LimbFitConfig(background_frames=16, redetect_every=10)
+    tracker = L.LimbTracker(sim.cameras, _model(T[0]), T[0] + np.array([0.25, 0.0, 0.05]), evidence, cfg)
+    t = 0
+    while tracker.redetections == 0 and t < 10:
+        tracker.step(frames[t])
+        t += 1
+    assert tracker.redetections == 1
+    for hyp in tracker.hyps:  # lost again: both hypotheses pushed off the limb
+        hyp.pose, hyp.velocity = hyp.pose + np.array([0.25, 0.0, 0.05]), np.zeros((3, 3))
+    for k in range(cfg.lost_frames + 1):
+        pose = tracker.step(frames[t + k])
+    assert tracker.redetections == 2  # within lost_frames + 1 frames, though redetect_every is 10
+    assert np.linalg.norm(pose[1] - T[t + cfg.lost_frames, 1]) < 0.04
+
+
 def test_bad_frame_count_is_refused():
     with pytest.raises(ValueError, match="n_frames"):
         L.track_limb(lambda f: [], [], 0)

@@ -1153,6 +1153,9 @@ class LimbTracker:
                     hyp.pose, hyp.velocity, hyp.score, hyp.behind = found[0].copy(), np.zeros((3, 3)), found[1], 0
                 win = self.hyps[self.winner]
                 self.redetections += 1
+                # redetect_every spaces out looks that found nothing better; after a replacement the track
+                # is new, and a new loss may be looked at as soon as it has lasted lost_frames
+                self.last_redetection = -(10**9)
             self.low_frames = 0
             self.weak_frames = 0
         for k, hyp in enumerate(self.hyps):
