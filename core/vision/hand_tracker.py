@@ -411,8 +411,12 @@ class HandTracker:
         kf.Q[np.ix_([1, 3], [1, 3])] = q
         kf.R = np.eye(2) * self.cfg.meas_std_px**2
         kf.x = np.array([xy[0], xy[1], 0.0, 0.0])
-        kf.P = np.diag([self.cfg.meas_std_px**2] * 2 + [10.0**2] * 2)
+        kf.P = self._rest_covariance()
         return kf
+
+    def _rest_covariance(self) -> np.ndarray:
+        """The state covariance of a filter (re)started at a measurement: its position known, its velocity not."""
+        return np.diag([self.cfg.meas_std_px**2] * 2 + [10.0**2] * 2)
 
     # -- segmentation -------------------------------------------------------------
 
@@ -741,7 +745,7 @@ class HandTracker:
             if self._swapped or jumped:
                 kf.x[:2] = z
                 kf.x[2:] = 0.0
-                kf.P = np.diag([self.cfg.meas_std_px**2] * 2 + [10.0**2] * 2)
+                kf.P = self._rest_covariance()
             kf.update(z)
             self.root = g.ends[1 - i].copy() if g.elongated else None
             if self.root is not None:

@@ -1096,7 +1096,7 @@ class LimbTracker:
         self.frame_index = 0
         self.forearm_samples: list[float] = []
         self.recent_scores: deque = deque(maxlen=self.config.typical_frames)
-        self.last_redetection = -(10**9)
+        self.last_failed_redetection = -(10**9)  # redetect_every spaces out looks that found nothing better
         self.distractors = SkinDistractors(self.config)
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
@@ -1143,8 +1143,7 @@ class LimbTracker:
         self.weak_frames = self.weak_frames + 1 if weak else 0
         if not low:
             self.recent_scores.append(win.score)
-        if max(self.low_frames, self.weak_frames) >= cfg.lost_frames and self.frame_index - self.last_redetection >= cfg.redetect_every:
-            self.last_redetection = self.frame_index
+        if max(self.low_frames, self.weak_frames) >= cfg.lost_frames and self.frame_index - self.last_failed_redetection >= cfg.redetect_every:
             found = self._redetect(frames)
             if found is not None and redetection_replaces(found[0], found[1], win.pose, win.score, cfg):
                 # both hypotheses restart on the detection: the old ones sit on something else (the head,
@@ -1153,9 +1152,10 @@ class LimbTracker:
                     hyp.pose, hyp.velocity, hyp.score, hyp.behind = found[0].copy(), np.zeros((3, 3)), found[1], 0
                 win = self.hyps[self.winner]
                 self.redetections += 1
-                # redetect_every spaces out looks that found nothing better; after a replacement the track
-                # is new, and a new loss may be looked at as soon as it has lasted lost_frames
-                self.last_redetection = -(10**9)
+            else:
+                # found nothing better: the next look waits redetect_every frames (after a replacement the track
+                # is new, and a new loss is looked at as soon as it has lasted lost_frames)
+                self.last_failed_redetection = self.frame_index
             self.low_frames = 0
             self.weak_frames = 0
         for k, hyp in enumerate(self.hyps):
