@@ -186,6 +186,24 @@ def test_after_a_re_detection_replaced_the_track_a_new_loss_is_looked_at_without
     assert np.linalg.norm(pose[1] - T[t + cfg.lost_frames, 1]) < 0.04
 
 
+def test_frames_before_a_reversing_re_detection_are_tracked_back_from_it(clip):
+    """A re-detection that turns the track end for end: the frames before it are re-tracked backwards from it,
+    and only back to where the new track agrees with the old one for retrack_agree_frames frames."""
+    sim, T, frames, evidence, cfg = clip
+    flipped = T[:, ::-1]  # elbow and hand swapped
+    assert L.turned_end_for_end(T[6], flipped[6]) and not L.turned_end_for_end(T[6], T[6] + 0.02)
+    marker = T[:2] + np.array([0.03, 0.0, 0.0])  # within reseed_distance_m of the truth: agrees with a good track
+    out = np.concatenate([marker, T[2:5], flipped[5:10], T[10:11]]).copy()
+    L.retrack_backwards(lambda f: frames[f], sim.cameras, _model(T[0]), evidence, cfg, out, np.zeros(N), 10, 0)
+    assert np.max(np.linalg.norm(out[5:10] - T[5:10], axis=2)) < 0.04  # the reversed stretch, tracked back
+    assert np.array_equal(out[:2], marker)  # frames 4, 3, 2 agreed: the re-track stopped there
+    assert np.array_equal(out[10], T[10])
+    kept = np.concatenate([marker, T[2:5], flipped[5:10], T[10:11]]).copy()
+    before = kept.copy()
+    L.retrack_backwards(lambda f: frames[f], sim.cameras, _model(T[0]), evidence, cfg, kept, np.full(N, np.inf), 10, 0)
+    assert np.array_equal(kept, before)  # the old track separated better there: kept
+
+
 def test_bad_frame_count_is_refused():
     with pytest.raises(ValueError, match="n_frames"):
         L.track_limb(lambda f: [], [], 0)
@@ -291,3 +309,23 @@ def test_forearm_measure_by_the_colour_edge_does_not_lean_outwards(clip):
     assert 0.0 < np.median(gaps) < 0.01
     with pytest.raises(ValueError, match="length_edge"):
         L.measure_forearm_length(ev, sim.cameras, model, T, replace(cfg, length_edge="grey"))
+
+
+def test_the_skin_end_is_refined_by_the_colour_edge_next_to_it_not_the_strongest_in_the_window():
+    """A profile along the forearm's axis: skin, then the sleeve from offset 0, then a white box from offset +12.
+    The colour edge next to the probability edge (0) refines it; the strongest one in the window (the box) would
+    veto it and lose the measure -- in a long model's window this kept only the measures that lengthen it."""
+    from dataclasses import replace
+
+    cfg = L.LimbFitConfig()
+    x = np.arange(80, dtype=np.float32)[None, :].repeat(9, axis=0)
+    img = np.empty((9, 80, 3), np.float32)
+    img[:] = (90.0, 130.0, 200.0)  # skin (BGR)
+    img[x >= 40] = (110.0, 70.0, 50.0)  # sleeve
+    img[x >= 52] = (250.0, 250.0, 250.0)  # a bright box behind the elbow
+    uv, normal, prob_edge = np.array([[38.0, 4.0]]), np.array([[1.0, 0.0]]), np.array([1.6])
+    local = L.local_colour_edges(img, uv, normal, prob_edge, cfg)
+    assert abs(local[0] - 1.5) < 0.5  # the skin-sleeve boundary (between pixels 39 and 40): 1.5 px beyond uv
+    assert np.isnan(L.agreed_colour_edges(img, uv, normal, prob_edge, 24.0, cfg)[0])
+    assert np.isnan(L.local_colour_edges(img, uv, normal, np.array([np.nan]), cfg)[0])
+    assert replace(cfg, length_colour_search="window").length_colour_search == "window"

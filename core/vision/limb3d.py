@@ -162,12 +162,18 @@ class LimbFitConfig:
     length_view_rule: str = "max"  # a frame's measure from its views' ("max": the tightest lower bound; "median")
     # a view measures the length only where the forearm's image is at least this long per metre (pointing
     # near the camera, a pixel of the edge's offset is centimetres of length)
-    length_min_px_per_m: float = 20.0
+    length_min_px_per_m: float = 100.0
     # the skin's end located by the colour edge where it agrees with the limb probability's (as in the fine
     # fit): the probability edge leans outwards by the mixed rim pixels (0.5-1.5 px, half a centimetre),
     # a bias the longest view and the upper quantile select and the wrist's slide multiplies;
     # "probability": the probability edge alone
     length_edge: str = "colour"
+    # where the length measure looks for the colour edge: "local" only within fine_agreement_px of the
+    # probability edge; "window" the strongest in the whole search window, kept if it agrees
+    length_colour_search: str = "local"
+    # a re-detection that turns the track end for end re-tracks the frames before it backwards
+    retrack_reversals: bool = True
+    retrack_agree_frames: int = 3
     # other skin (the head and neck, the other forearm): learnt from the sequence as 3D spheres where
     # skin-coloured blobs the tracked limb does not explain keep triangulating; inside their images the
     # limb probability is no evidence (a hand at the face must not let the forearm slide onto it)
@@ -667,6 +673,21 @@ def agreed_colour_edges(colour: np.ndarray, uv: np.ndarray, normal: np.ndarray, 
     return np.where(agree, c_off, np.nan)
 
 
+def local_colour_edges(colour: np.ndarray, uv: np.ndarray, normal: np.ndarray, prob_offsets: np.ndarray,
+                       config: LimbFitConfig) -> np.ndarray:
+    """The colour edge's offsets searched only within ``fine_agreement_px`` of the probability edge, NaN where
+    its Fisher criterion there is below ``min_fisher``.
+
+    Unlike :func:`agreed_colour_edges`, a stronger colour edge elsewhere in
+    the window (the sleeve against the jacket, a box behind the elbow) does
+    not veto the probability edge's refinement.
+    """
+    at = uv + np.where(np.isfinite(prob_offsets), prob_offsets, 0.0)[:, None] * normal
+    c_off, fisher = colour_edge_offsets(colour, at, normal, config.fine_agreement_px, config.window_px, config.noise_sigma)
+    agree = np.isfinite(prob_offsets) & np.isfinite(c_off) & (np.abs(c_off) <= config.fine_agreement_px) & (fisher >= config.min_fisher)
+    return np.where(agree, prob_offsets + c_off, np.nan)
+
+
 @dataclass
 class FrameEvidence:
     """One frame's images for the fit: limb probability and float32 colour per view, each an image
@@ -1073,6 +1094,12 @@ def redetection_replaces(pose: np.ndarray, score: float, track_pose: np.ndarray,
     return bool(score >= config.init_min_score and score > need)
 
 
+def turned_end_for_end(pose: np.ndarray, track_pose: np.ndarray) -> bool:
+    """Whether ``pose`` (3, 3) is nearer ``track_pose`` with elbow and hand swapped than as it is."""
+    swapped = float(np.linalg.norm(pose[0] - track_pose[2]) + np.linalg.norm(pose[2] - track_pose[0]))
+    return swapped < float(np.linalg.norm(pose[0] - track_pose[0]) + np.linalg.norm(pose[2] - track_pose[2]))
+
+
 @dataclass
 class LimbTracker:
     """Two-hypothesis tracking of the limb with a winner-takes-all choice per frame (Hahn et al. 2)."""
@@ -1097,6 +1124,7 @@ class LimbTracker:
         self.forearm_samples: list[float] = []
         self.recent_scores: deque = deque(maxlen=self.config.typical_frames)
         self.last_failed_redetection = -(10**9)  # redetect_every spaces out looks that found nothing better
+        self.reversals: list[int] = []  # frame indices where a re-detection found the track turned end for end
         self.distractors = SkinDistractors(self.config)
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
@@ -1148,6 +1176,8 @@ class LimbTracker:
             if found is not None and redetection_replaces(found[0], found[1], win.pose, win.score, cfg):
                 # both hypotheses restart on the detection: the old ones sit on something else (the head,
                 # the other arm), where a bigger skin area could win the energy comparison
+                if turned_end_for_end(found[0], win.pose):
+                    self.reversals.append(self.frame_index)
                 for hyp in self.hyps:
                     hyp.pose, hyp.velocity, hyp.score, hyp.behind = found[0].copy(), np.zeros((3, 3)), found[1], 0
                 win = self.hyps[self.winner]
@@ -1340,7 +1370,10 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
         if not np.isfinite(off[0]):
             continue
         if config.length_edge == "colour":
-            off = agreed_colour_edges(ev.colour[v], p, n, off, search_px, config)
+            if config.length_colour_search == "local":
+                off = local_colour_edges(ev.colour[v], p, n, off, config)
+            else:
+                off = agreed_colour_edges(ev.colour[v], p, n, off, search_px, config)
             if not np.isfinite(off[0]):
                 continue
         moved = contour_points(model, np.stack([E - 0.01 * u, W, pose[2]])[None], cam, config.points_per_cone)[0][0, mid]
@@ -1541,10 +1574,17 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
     evidence.skin = learn_limb_colour(first, cameras, pose, model, evidence.skin, cfg.min_skin_sum)
     tracker = LimbTracker(cameras, model, pose, evidence, cfg)
     out = np.full((n_frames, 3, 3), np.nan)
+    scores = np.full(n_frames, -np.inf)  # the winner's separation per frame
     for f in range(start, n_frames):
         out[f] = tracker.step(first if f == start else frame_source(f))
+        scores[f] = tracker.last_score
         if progress is not None:
             progress(1)
+    previous = start
+    for r in tracker.reversals:  # the track had been turned end for end before: track back from the re-detection
+        if cfg.retrack_reversals:
+            retrack_backwards(frame_source, cameras, tracker.model, evidence, cfg, out, scores, start + r, previous)
+        previous = start + r
     if start > 0:  # the frames before the start, tracked backwards from it with the lengths learnt meanwhile
         back = LimbTracker(cameras, tracker.model, out[start], evidence, replace(cfg, length_frames=0))
         for f in range(start - 1, -1, -1):
@@ -1552,6 +1592,35 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
             if progress is not None:
                 progress(1)
     return with_forearm_length(out, tracker.model.forearm_length)
+
+
+def retrack_backwards(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Sequence[Camera], model: LimbModel,
+                      evidence: LimbEvidence, config: LimbFitConfig, out: np.ndarray, scores: np.ndarray, frm: int,
+                      stop: int) -> None:
+    """Re-track ``out`` in place backwards from frame ``frm`` (kept) down to ``stop``, until the new track agrees
+    with the old one (all joints within ``reseed_distance_m`` for ``retrack_agree_frames`` frames running).
+
+    A re-detection that finds the limb turned end for end suggests that the
+    track had been reversed since some earlier frame -- from the start, when
+    the first frame's two orientations fitted alike, or since a slip while
+    the hand was hidden.  The stretch back to where both tracks agree takes
+    the track that runs back from the re-detection if it separates the limb
+    better on average than the old one did there (``scores``: the old
+    track's separation per frame); a stretch where neither sees the limb
+    well (the hand at the face) keeps the old one.
+    """
+    back = LimbTracker(cameras, model, out[frm], evidence, replace(config, length_frames=0))
+    agreed, frames, poses, back_scores = 0, [], [], []
+    for f in range(frm - 1, stop - 1, -1):
+        pose = back.step(frame_source(f))
+        agreed = agreed + 1 if float(np.max(np.linalg.norm(pose - out[f], axis=1))) < config.reseed_distance_m else 0
+        frames.append(f)
+        poses.append(pose)
+        back_scores.append(back.last_score)
+        if agreed >= config.retrack_agree_frames:
+            break
+    if frames and float(np.mean(back_scores)) > float(np.mean(scores[frames])):
+        out[frames] = np.stack(poses)
 
 
 def with_forearm_length(poses: np.ndarray, length: float) -> np.ndarray:
