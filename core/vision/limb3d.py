@@ -1584,7 +1584,7 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
     for r in tracker.reversals:  # the track had been turned end for end before: track back from the re-detection
         if cfg.retrack_reversals:
             retrack_backwards(frame_source, cameras, tracker.model, evidence, cfg, out, scores, start + r, previous)
-        previous = start + r
+        previous = start + r + 1  # the re-detection's own frame stays
     if start > 0:  # the frames before the start, tracked backwards from it with the lengths learnt meanwhile
         back = LimbTracker(cameras, tracker.model, out[start], evidence, replace(cfg, length_frames=0))
         for f in range(start - 1, -1, -1):
