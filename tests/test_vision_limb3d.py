@@ -164,6 +164,7 @@ def test_lost_track_is_re_detected(clip):
     est = np.stack([tracker.step(frames[t]) for t in range(16)])
     err = np.linalg.norm(est[-6:, 1] - T[10:16, 1], axis=1)
     assert tracker.redetections >= 1
+    assert len(tracker.replacements) == tracker.redetections  # the frames track_limb re-tracks back from
     assert np.max(err) < 0.04
 
 
@@ -186,12 +187,12 @@ def test_after_a_re_detection_replaced_the_track_a_new_loss_is_looked_at_without
     assert np.linalg.norm(pose[1] - T[t + cfg.lost_frames, 1]) < 0.04
 
 
-def test_frames_before_a_reversing_re_detection_are_tracked_back_from_it(clip):
-    """A re-detection that turns the track end for end: the frames before it are re-tracked backwards from it,
-    and only back to where the new track agrees with the old one for retrack_agree_frames frames."""
+def test_frames_before_a_re_detection_are_tracked_back_from_it(clip):
+    """A re-detection replaced a track turned end for end: the frames before it are re-tracked backwards from it,
+    only back to where the new track agrees with the old one for retrack_agree_frames frames, and only where the
+    new track separates better than the old one did."""
     sim, T, frames, evidence, cfg = clip
     flipped = T[:, ::-1]  # elbow and hand swapped
-    assert L.turned_end_for_end(T[6], flipped[6]) and not L.turned_end_for_end(T[6], T[6] + 0.02)
     marker = T[:2] + np.array([0.03, 0.0, 0.0])  # within reseed_distance_m of the truth: agrees with a good track
     out = np.concatenate([marker, T[2:5], flipped[5:10], T[10:11]]).copy()
     L.retrack_backwards(lambda f: frames[f], sim.cameras, _model(T[0]), evidence, cfg, out, np.zeros(N), 10, 0)

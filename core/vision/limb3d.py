@@ -171,8 +171,8 @@ class LimbFitConfig:
     # where the length measure looks for the colour edge: "local" only within fine_agreement_px of the
     # probability edge; "window" the strongest in the whole search window, kept if it agrees
     length_colour_search: str = "local"
-    # a re-detection that turns the track end for end re-tracks the frames before it backwards
-    retrack_reversals: bool = True
+    # a re-detection that replaces the track re-tracks the frames before it backwards
+    retrack_replacements: bool = True
     retrack_agree_frames: int = 3
     # other skin (the head and neck, the other forearm): learnt from the sequence as 3D spheres where
     # skin-coloured blobs the tracked limb does not explain keep triangulating; inside their images the
@@ -1094,12 +1094,6 @@ def redetection_replaces(pose: np.ndarray, score: float, track_pose: np.ndarray,
     return bool(score >= config.init_min_score and score > need)
 
 
-def turned_end_for_end(pose: np.ndarray, track_pose: np.ndarray) -> bool:
-    """Whether ``pose`` (3, 3) is nearer ``track_pose`` with elbow and hand swapped than as it is."""
-    swapped = float(np.linalg.norm(pose[0] - track_pose[2]) + np.linalg.norm(pose[2] - track_pose[0]))
-    return swapped < float(np.linalg.norm(pose[0] - track_pose[0]) + np.linalg.norm(pose[2] - track_pose[2]))
-
-
 @dataclass
 class LimbTracker:
     """Two-hypothesis tracking of the limb with a winner-takes-all choice per frame (Hahn et al. 2)."""
@@ -1124,7 +1118,7 @@ class LimbTracker:
         self.forearm_samples: list[float] = []
         self.recent_scores: deque = deque(maxlen=self.config.typical_frames)
         self.last_failed_redetection = -(10**9)  # redetect_every spaces out looks that found nothing better
-        self.reversals: list[int] = []  # frame indices where a re-detection found the track turned end for end
+        self.replacements: list[int] = []  # frame indices where a re-detection replaced the track
         self.distractors = SkinDistractors(self.config)
 
     def _plausible(self, pose: np.ndarray, last: np.ndarray) -> bool:
@@ -1176,8 +1170,7 @@ class LimbTracker:
             if found is not None and redetection_replaces(found[0], found[1], win.pose, win.score, cfg):
                 # both hypotheses restart on the detection: the old ones sit on something else (the head,
                 # the other arm), where a bigger skin area could win the energy comparison
-                if turned_end_for_end(found[0], win.pose):
-                    self.reversals.append(self.frame_index)
+                self.replacements.append(self.frame_index)
                 for hyp in self.hyps:
                     hyp.pose, hyp.velocity, hyp.score, hyp.behind = found[0].copy(), np.zeros((3, 3)), found[1], 0
                 win = self.hyps[self.winner]
@@ -1581,8 +1574,8 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
         if progress is not None:
             progress(1)
     previous = start
-    for r in tracker.reversals:  # the track had been turned end for end before: track back from the re-detection
-        if cfg.retrack_reversals:
+    for r in tracker.replacements:  # the track had been off before the re-detection: track back from it
+        if cfg.retrack_replacements:
             retrack_backwards(frame_source, cameras, tracker.model, evidence, cfg, out, scores, start + r, previous)
         previous = start + r + 1  # the re-detection's own frame stays
     if start > 0:  # the frames before the start, tracked backwards from it with the lengths learnt meanwhile
@@ -1600,14 +1593,15 @@ def retrack_backwards(frame_source: Callable[[int], Sequence[np.ndarray]], camer
     """Re-track ``out`` in place backwards from frame ``frm`` (kept) down to ``stop``, until the new track agrees
     with the old one (all joints within ``reseed_distance_m`` for ``retrack_agree_frames`` frames running).
 
-    A re-detection that finds the limb turned end for end suggests that the
-    track had been reversed since some earlier frame -- from the start, when
-    the first frame's two orientations fitted alike, or since a slip while
-    the hand was hidden.  The stretch back to where both tracks agree takes
-    the track that runs back from the re-detection if it separates the limb
-    better on average than the old one did there (``scores``: the old
-    track's separation per frame); a stretch where neither sees the limb
-    well (the hand at the face) keeps the old one.
+    A re-detection that replaced the track shows that the track had been
+    off since some earlier frame: turned end for end from the start, when
+    the first frame's two orientations fitted alike, or slid off in a fast
+    move or onto other skin.  Tracking is causal, so the frames before the
+    re-detection never saw it.  The stretch back to where both tracks agree
+    takes the track that runs back from the re-detection if it separates
+    the limb better on average than the old one did there (``scores``: the
+    old track's separation per frame); a stretch where neither sees the
+    limb well (the hand at the face) keeps the old one.
     """
     back = LimbTracker(cameras, model, out[frm], evidence, replace(config, length_frames=0))
     agreed, frames, poses, back_scores = 0, [], [], []
