@@ -310,14 +310,14 @@ def test_forearm_measure_by_the_colour_edge_does_not_lean_outwards(clip):
     assert 0.0 < np.median(gaps) < 0.01
     with pytest.raises(ValueError, match="length_edge"):
         L.measure_forearm_length(ev, sim.cameras, model, T, replace(cfg, length_edge="grey"))
+    with pytest.raises(ValueError, match="length_colour_search"):
+        L.measure_forearm_length(ev, sim.cameras, model, T, replace(cfg, length_colour_search="nearest"))
 
 
 def test_the_skin_end_is_refined_by_the_colour_edge_next_to_it_not_the_strongest_in_the_window():
     """A profile along the forearm's axis: skin, then the sleeve from offset 0, then a white box from offset +12.
     The colour edge next to the probability edge (0) refines it; the strongest one in the window (the box) would
     veto it and lose the measure -- in a long model's window this kept only the measures that lengthen it."""
-    from dataclasses import replace
-
     cfg = L.LimbFitConfig()
     x = np.arange(80, dtype=np.float32)[None, :].repeat(9, axis=0)
     img = np.empty((9, 80, 3), np.float32)
@@ -329,4 +329,3 @@ def test_the_skin_end_is_refined_by_the_colour_edge_next_to_it_not_the_strongest
     assert abs(local[0] - 1.5) < 0.5  # the skin-sleeve boundary (between pixels 39 and 40): 1.5 px beyond uv
     assert np.isnan(L.agreed_colour_edges(img, uv, normal, prob_edge, 24.0, cfg)[0])
     assert np.isnan(L.local_colour_edges(img, uv, normal, np.array([np.nan]), cfg)[0])
-    assert replace(cfg, length_colour_search="window").length_colour_search == "window"

@@ -1352,6 +1352,8 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
     """
     if config.length_edge not in ("colour", "probability"):
         raise ValueError(f"LimbFitConfig.length_edge must be 'colour' or 'probability', got {config.length_edge!r}")
+    if config.length_colour_search not in ("local", "window"):
+        raise ValueError(f"LimbFitConfig.length_colour_search must be 'local' or 'window', got {config.length_colour_search!r}")
     uv, nrm = contour_points_views(model, pose[None], cameras, config.points_per_cone)
     mid = uv.shape[2] - 3  # the central elbow-rim point
     E, W = pose[0], pose[1]
