@@ -72,7 +72,7 @@ import itertools
 import math
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Callable, Optional, Sequence
+from typing import Callable, Iterator, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -1575,18 +1575,27 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
         scores[f] = tracker.last_score
         if progress is not None:
             progress(1)
-    previous = start
-    for r in tracker.replacements:  # the track had been off before the re-detection: track back from it
-        if cfg.retrack_replacements:
+    if cfg.retrack_replacements:
+        previous = start
+        for r in tracker.replacements:  # the track had been off before the re-detection: track back from it
             retrack_backwards(frame_source, cameras, tracker.model, evidence, cfg, out, scores, start + r, previous)
-        previous = start + r + 1  # the re-detection's own frame stays
-    if start > 0:  # the frames before the start, tracked backwards from it with the lengths learnt meanwhile
-        back = LimbTracker(cameras, tracker.model, out[start], evidence, replace(cfg, length_frames=0))
-        for f in range(start - 1, -1, -1):
-            out[f] = back.step(frame_source(f))
-            if progress is not None:
-                progress(1)
+            previous = start + r + 1  # the re-detection's own frame stays
+    # the frames before the start, tracked backwards from it with the lengths learnt meanwhile
+    for f, pose, _ in track_backwards(frame_source, cameras, tracker.model, evidence, cfg, out[start], start, 0):
+        out[f] = pose
+        if progress is not None:
+            progress(1)
     return with_forearm_length(out, tracker.model.forearm_length)
+
+
+def track_backwards(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Sequence[Camera], model: LimbModel,
+                    evidence: LimbEvidence, config: LimbFitConfig, pose: np.ndarray, frm: int,
+                    stop: int) -> Iterator[tuple[int, np.ndarray, float]]:
+    """Track from ``pose`` at frame ``frm`` backwards through frames ``frm - 1`` down to ``stop``, the lengths fixed;
+    yields (frame, pose, separation) per frame."""
+    back = LimbTracker(cameras, model, pose, evidence, replace(config, length_frames=0))
+    for f in range(frm - 1, stop - 1, -1):
+        yield f, back.step(frame_source(f)), back.last_score
 
 
 def retrack_backwards(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Sequence[Camera], model: LimbModel,
@@ -1605,14 +1614,12 @@ def retrack_backwards(frame_source: Callable[[int], Sequence[np.ndarray]], camer
     old track's separation per frame); a stretch where neither sees the
     limb well (the hand at the face) keeps the old one.
     """
-    back = LimbTracker(cameras, model, out[frm], evidence, replace(config, length_frames=0))
     agreed, frames, poses, back_scores = 0, [], [], []
-    for f in range(frm - 1, stop - 1, -1):
-        pose = back.step(frame_source(f))
+    for f, pose, score in track_backwards(frame_source, cameras, model, evidence, config, out[frm], frm, stop):
         agreed = agreed + 1 if float(np.max(np.linalg.norm(pose - out[f], axis=1))) < config.reseed_distance_m else 0
         frames.append(f)
         poses.append(pose)
-        back_scores.append(back.last_score)
+        back_scores.append(score)
         if agreed >= config.retrack_agree_frames:
             break
     if frames and float(np.mean(back_scores)) > float(np.mean(scores[frames])):
