@@ -164,7 +164,7 @@ def bench_limb(frames_n: int) -> None:
 
     sim = wc.simulate_sequence(5, "p3", "test", max(frames_n, 20), video=True)
     gain = lighting_gain(frames_n, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
-    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
+    rends = [CameraRenderer(c, 11 + k, sim.style.thickness) for k, c in enumerate(sim.cameras)]
     encoded = []
     for t in range(frames_n):
         encoded.append([cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]

@@ -21,7 +21,7 @@ SEQUENCE = 240  # the background is learnt from frames spread over this much of 
 def _renderer(sim, gains):
     from core.sim.workcell_render import JPEG_QUALITY, CameraRenderer
 
-    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
+    rends = [CameraRenderer(c, 11 + k, sim.style.thickness) for k, c in enumerate(sim.cameras)]
 
     def frame(t):
         views = []
@@ -289,6 +289,35 @@ def test_forearm_length_is_measured_where_the_skin_ends(clip):
     assert all(found["max", s] >= found["median", s] for s in (0.0, 0.02, 0.04))
     with pytest.raises(ValueError, match="length_view_rule"):
         L.measure_forearm_length(ev, sim.cameras, model, pose, replace(cfg, length_view_rule="mean"))
+
+
+def test_the_limb_thickness_is_measured_from_the_side_edges(clip):
+    """At the true pose, models 4 mm thinner than, as thick as and 4 mm thicker than the defaults all measure the same
+    thickness (offset + measure agree within 1.5 mm), and the measure tells each how far it is off; the tracker
+    corrects its model's offset from these measures, and keeps it at 0 with radius_every = 0."""
+    from dataclasses import replace
+
+    sim, truth, frames, evidence, cfg = clip
+    T = truth[0]
+    ev = evidence.frame(frames[0])
+    seen = {}
+    for offset in (-0.004, 0.0, 0.004):
+        model = replace(_model(T), radius_offset=offset)
+        d = L.measure_radius_offset(ev, sim.cameras, model, T, cfg)
+        assert d is not None
+        seen[offset] = offset + d
+    assert max(seen.values()) - min(seen.values()) < 0.0015
+    # each model is told how far it is off: the 4 mm thinner one grows by 4 mm more than the default, the thicker one less
+    told = {offset: seen[offset] - offset for offset in seen}
+    assert abs(told[-0.004] - told[0.0] - 0.004) < 0.0015 and abs(told[0.0] - told[0.004] - 0.004) < 0.0015
+    assert told[0.0] > 0.0  # this person is 3.5 % thicker than the model's defaults, and the render's edges soft
+    thin = L.LimbTracker(sim.cameras, replace(_model(T), radius_offset=-0.004), T, evidence, replace(cfg, radius_batch=3))
+    kept = L.LimbTracker(sim.cameras, replace(_model(T), radius_offset=-0.004), T, evidence, replace(cfg, radius_every=0))
+    for t in range(N):  # measured from frame 10 on (the tracker's typical separation known), every 3rd frame
+        thin.step(frames[t])
+        kept.step(frames[t])
+    assert abs(thin.model.radius_offset - seen[0.0]) < 0.0015
+    assert kept.model.radius_offset == -0.004
 
 
 def test_forearm_measure_by_the_colour_edge_does_not_lean_outwards(clip):

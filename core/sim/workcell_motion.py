@@ -78,7 +78,8 @@ class PersonStyle:
     coefficient of variation of durations (dwell-time irregularity);
     ``pause_prob``/``pause_s``: chance and mean length of a hesitation at a site;
     ``position_jitter``: per-repetition spread of the working position;
-    ``forearm``/``hand``/``upper_arm``: limb lengths.
+    ``forearm``/``hand``/``upper_arm``: limb lengths; ``thickness``: the limb's radii over the
+    renderer's anthropometric cone radii (people's builds differ; the tracker does not know it).
     """
 
     person: str
@@ -99,6 +100,7 @@ class PersonStyle:
     hand: float
     wipe_rate_hz: float
     screw_rate_hz: float
+    thickness: float = 1.0
 
 
 def _stable_hash(text: str) -> int:
@@ -126,9 +128,12 @@ def person_style(person: str, person_seed: int = 0) -> PersonStyle:
             if n > 0.035:  # they still do the job at the site
                 off *= 0.035 / n
         offsets[site] = off
+    # drawn from a stream of its own, so adding it changed none of the traits drawn before it
+    build = np.random.default_rng(np.random.SeedSequence([int(person_seed), _stable_hash(person), 2]))
+    thickness = float(np.clip(np.exp(build.normal(0.0, 0.08)), 0.85, 1.2))
     if teacher:
         return PersonStyle(
-            person=person, teacher=True, speed=float(rng.uniform(0.95, 1.1)), site_offset=offsets,
+            person=person, teacher=True, thickness=thickness, speed=float(rng.uniform(0.95, 1.1)), site_offset=offsets,
             amplitude=float(rng.uniform(0.95, 1.05)), transfer_lift=float(rng.uniform(0.05, 0.07)),
             transfer_bulge=float(rng.normal(0.0, 0.01)), path_spread=0.008, duration_cv=0.08,
             pause_prob=0.05, pause_s=0.25, position_jitter=0.004, velocity_skew=float(rng.uniform(-0.05, 0.05)),
@@ -136,7 +141,7 @@ def person_style(person: str, person_seed: int = 0) -> PersonStyle:
             wipe_rate_hz=float(rng.uniform(1.0, 1.2)), screw_rate_hz=float(rng.uniform(1.4, 1.7)),
         )
     return PersonStyle(
-        person=person, teacher=False, speed=float(rng.uniform(0.7, 1.05)), site_offset=offsets,
+        person=person, teacher=False, thickness=thickness, speed=float(rng.uniform(0.7, 1.05)), site_offset=offsets,
         amplitude=float(rng.uniform(0.65, 1.45)), transfer_lift=float(rng.uniform(0.02, 0.12)),
         transfer_bulge=float(rng.normal(0.0, 0.035)), path_spread=0.025, duration_cv=float(rng.uniform(0.18, 0.32)),
         pause_prob=float(rng.uniform(0.2, 0.5)), pause_s=float(rng.uniform(0.3, 0.9)), position_jitter=0.01,

@@ -386,9 +386,11 @@ def draw_cone(img: np.ndarray, cam: Camera, a: np.ndarray, b: np.ndarray, ra: fl
             _fill(img, hi, np.clip(colour * (0.8 + 0.35 * lit), 0, 255))
 
 
-def limb_cones(elbow: np.ndarray, wrist: np.ndarray, hand: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, float, float, np.ndarray]]:
+def limb_cones(elbow: np.ndarray, wrist: np.ndarray, hand: np.ndarray,
+               thickness: float = 1.0) -> list[tuple[np.ndarray, np.ndarray, float, float, np.ndarray]]:
     """Hahn et al.'s hand-forearm model: forearm as two truncated cones, the hand as three
-    truncated cones and a complete cone (fingertips), from the elbow-wrist-hand chain."""
+    truncated cones and a complete cone (fingertips), from the elbow-wrist-hand chain;
+    ``thickness`` scales every radius (the person's build)."""
     fdir = wrist - elbow
     mid = elbow + 0.5 * fdir
     hvec = hand - wrist
@@ -398,13 +400,14 @@ def limb_cones(elbow: np.ndarray, wrist: np.ndarray, hand: np.ndarray) -> list[t
     knuckles = wrist + 1.15 * hlen * hdir
     fingers = wrist + 1.55 * hlen * hdir
     tip = wrist + 2.0 * hlen * hdir
+    k = float(thickness)
     return [
-        (elbow, mid, 0.043, 0.037, SKIN_FOREARM),
-        (mid, wrist, 0.037, 0.027, SKIN_FOREARM),
-        (wrist, palm, 0.027, 0.040, SKIN_HAND),
-        (palm, knuckles, 0.040, 0.035, SKIN_HAND),
-        (knuckles, fingers, 0.033, 0.024, SKIN_HAND),
-        (fingers, tip, 0.024, 0.0, SKIN_HAND),
+        (elbow, mid, 0.043 * k, 0.037 * k, SKIN_FOREARM),
+        (mid, wrist, 0.037 * k, 0.027 * k, SKIN_FOREARM),
+        (wrist, palm, 0.027 * k, 0.040 * k, SKIN_HAND),
+        (palm, knuckles, 0.040 * k, 0.035 * k, SKIN_HAND),
+        (knuckles, fingers, 0.033 * k, 0.024 * k, SKIN_HAND),
+        (fingers, tip, 0.024 * k, 0.0, SKIN_HAND),
     ]
 
 
@@ -465,8 +468,9 @@ def lighting_gain(n_frames: int, rng: np.random.Generator) -> np.ndarray:
 class CameraRenderer:
     """Renders the frames of one camera of a simulated sequence."""
 
-    def __init__(self, cam: Camera, seed: int):
+    def __init__(self, cam: Camera, seed: int, thickness: float = 1.0):
         self.cam = cam
+        self.thickness = float(thickness)  # the person's build: every limb radius scaled
         self.bg, self.engine, self.engine_mask = static_layers(cam)
         rng = np.random.default_rng(seed)
         self.rng = rng
@@ -484,7 +488,8 @@ class CameraRenderer:
         draw_body(img, cam, shoulder)
         cv2.copyTo(self.engine, self.engine_mask, img)
         elbow, wrist, hand = joints
-        cones = [(shoulder, elbow, 0.058, 0.047, SLEEVE)] + limb_cones(elbow, wrist, hand)
+        k = self.thickness
+        cones = [(shoulder, elbow, 0.058 * k, 0.047 * k, SLEEVE)] + limb_cones(elbow, wrist, hand, k)
         order = sorted(range(len(cones)), key=lambda i: -float(cam.depth(0.5 * (cones[i][0] + cones[i][1]))))
         for i in order:
             a, b, ra, rb, col = cones[i]
@@ -514,7 +519,7 @@ def render_sequence_videos(sim, out: Path, progress: Optional[Progress] = None, 
     def work(k: int) -> None:
         try:
             cam = sim.cameras[k]
-            renderer = CameraRenderer(cam, int(np.random.SeedSequence([sim.seed, 41, k]).generate_state(1)[0]))
+            renderer = CameraRenderer(cam, int(np.random.SeedSequence([sim.seed, 41, k]).generate_state(1)[0]), sim.style.thickness)
             with FrameWriter(paths[k], sim.meta.fps, cam.width, cam.height, quality=JPEG_QUALITY) as writer:
                 for t in range(T):
                     writer.write(renderer.frame(sim.truth[t], sim.shoulder[t], float(gain[t])))

@@ -228,7 +228,7 @@ def limb_accuracy(person: str, seed: int = 5, frames: int = 80, from_truth: bool
         viewpoint.distance_m = float(distance)
     sim = wc.simulate_sequence(seed, person, "test", max(frames, 20), video=True, viewpoint=viewpoint)
     gain = lighting_gain(frames, np.random.default_rng(np.random.SeedSequence([sim.seed, 31])))
-    rends = [CameraRenderer(c, 11 + k) for k, c in enumerate(sim.cameras)]
+    rends = [CameraRenderer(c, 11 + k, sim.style.thickness) for k, c in enumerate(sim.cameras)]
     encoded = [[cv2.imencode(".jpg", r.frame(sim.truth[t], sim.shoulder[t], float(gain[t])), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])[1]
                 for r in rends] for t in range(frames)]
 

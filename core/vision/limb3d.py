@@ -7,8 +7,11 @@ the fingers (three truncated cones and one complete cone for the finger
 tips).  The pose is the three joints elbow E, wrist W and hand centre H
 (world metres); the forearm length ``|W-E|`` and hand length ``|H-W|`` are
 estimated at initialisation (the forearm's refined while tracking) and kept
-by soft constraints in the fit, the cone
-radii are the model's anthropometric defaults (:data:`DEFAULT_CONES`).
+by soft constraints in the fit.  The cone radii start as the model's
+anthropometric defaults (:data:`DEFAULT_CONES`) and get one offset, measured
+while tracking from the side edges of all views (:func:`measure_radius_offset`):
+a model thinner than the limb's images fits them best closer to the cameras,
+where it projects wider, so an unmeasured build is a depth bias.
 
 Image statistics (the Shape Flow idea, Hahn et al. 2: the curve is fitted
 "by separating the grey value statistics on both sides of the projected
@@ -171,6 +174,17 @@ class LimbFitConfig:
     # where the length measure looks for the colour edge: "local" only within fine_agreement_px of the
     # probability edge; "window" the strongest in the whole search window, kept if it agrees
     length_colour_search: str = "local"
+    # the limb's thickness: the cone radii are anthropometric defaults, and a silhouette narrower than the
+    # image's pulls the fitted limb towards the cameras (a wider projection at the same width); so the
+    # image's side edges are measured against the model's while tracking and their median difference is
+    # added to every radius (a person's build; edges that optics and antialiasing widen)
+    radius_every: int = 3  # frames between two measures (0: never, the defaults stay)
+    radius_batch: int = 8  # measures whose median difference corrects the offset
+    radius_min_ratio: float = 0.9  # measured only while the winner separates at least this share of its typical
+    radius_search_px: float = 3.0  # edge search along the side normals
+    radius_init_rounds: int = 2  # measure-and-refit rounds on the initialisation's frames
+    radius_min_points: int = 20  # side points with a colour edge a frame's measure needs
+    radius_bounds_m: tuple[float, float] = (-0.012, 0.012)  # the offset's range (a thin or a stout forearm)
     # a re-detection that replaces the track re-tracks the frames before it backwards
     retrack_replacements: bool = True
     retrack_agree_frames: int = 3
@@ -224,6 +238,13 @@ class LimbModel:
     forearm_length: float
     hand_length: float
     cones: tuple = DEFAULT_CONES
+    #: metres added to every cone radius (a complete cone's point stays a point): the limb's thickness as
+    #: the images show it, measured while tracking (:func:`measure_radius_offset`)
+    radius_offset: float = 0.0
+
+    def radius(self, radius: float) -> float:
+        """A cone radius of the layout as this limb has it (``radius_offset`` added; 0 stays 0)."""
+        return radius + self.radius_offset if radius > 0 else 0.0
 
     def cone_axes(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Cone start/end points (K, n_cones, 3) and radii (n_cones,) x2 for poses (K, 3, 3) [E, W, H]."""
@@ -234,8 +255,8 @@ class LimbModel:
         for a, fa0, b, fb, ra, rb in self.cones:
             starts.append(E + fa0 * fa if a == "forearm" else W + fa0 * hv)
             ends.append(E + fb * fa if b == "forearm" else W + fb * hv)
-            r0.append(ra)
-            r1.append(rb)
+            r0.append(self.radius(ra))
+            r1.append(self.radius(rb))
         return np.stack(starts, 1), np.stack(ends, 1), np.asarray(r0), np.asarray(r1)
 
 
@@ -311,7 +332,7 @@ def contour_points_views(model: LimbModel, poses: np.ndarray, cams: Sequence[Cam
     away = -np.einsum("vki,vkij->vkj", u_img, grad)
     away = _unit(away - np.sum(away * fdir, -1, keepdims=True) * fdir)
     side_dir = _cross(fdir, away)
-    r_elbow = radius_scale * model.cones[0][4]
+    r_elbow = radius_scale * model.radius(model.cones[0][4])
     ang = np.array([-0.87, 0.0, 0.87])  # +-50 deg on the rim
     cap = E[None, :, None] + r_elbow * (np.cos(ang)[:, None] * away[:, :, None] + np.sin(ang)[:, None] * side_dir[:, :, None])
     cuvw = cap @ Pm[:, None, :, :3].transpose(0, 1, 3, 2) + Pm[:, None, None, :, 3]
@@ -1116,6 +1137,7 @@ class LimbTracker:
         self.last_score = 0.0
         self.frame_index = 0
         self.forearm_samples: list[float] = []
+        self.radius_samples: list[float] = []  # radius differences measured since the last correction
         self.recent_scores: deque = deque(maxlen=self.config.typical_frames)
         self.last_failed_redetection = -(10**9)  # redetect_every spaces out looks that found nothing better
         self.replacements: list[int] = []  # frame indices where a re-detection replaced the track
@@ -1195,6 +1217,9 @@ class LimbTracker:
             self.distractors.update(other_skin_spheres(self.evidence.frame(frames), self.cameras, self.model, win.pose, cfg))
         if self.frame_index < cfg.length_frames and self.frame_index % cfg.length_every == 0 and win.score > cfg.lost_score:
             self._measure_forearm(maps, win.pose)
+        if (cfg.radius_every > 0 and self.frame_index % cfg.radius_every == 0 and typical is not None
+                and win.score >= cfg.radius_min_ratio * typical):  # not while other skin or an occluder is near
+            self._measure_radius(maps, win.pose)
         self.frame_index += 1
         return win.pose.copy()
 
@@ -1206,7 +1231,23 @@ class LimbTracker:
         self.forearm_samples.append(length)
         if len(self.forearm_samples) >= self.config.length_min_samples:
             length = float(np.percentile(self.forearm_samples, self.config.length_quantile))
-            self.model = LimbModel(length, self.model.hand_length, self.model.cones)
+            self.model = replace(self.model, forearm_length=length)
+            self.fitter.model = self.model
+
+    def _measure_radius(self, ev: "FrameEvidence", pose: np.ndarray) -> None:
+        """One more radius measure (:func:`measure_radius_offset`); every ``radius_batch`` of them their median
+        corrects the model's radius offset (within ``radius_bounds_m``).  A fit with a model too thin has moved
+        towards the cameras and absorbed part of the difference, so each correction is partial: measured
+        against the corrected model, the next batch tells the rest."""
+        d = measure_radius_offset(ev, self.cameras, self.model, pose, self.config)
+        if d is None:
+            return
+        self.radius_samples.append(d)
+        if len(self.radius_samples) >= self.config.radius_batch:
+            lo, hi = self.config.radius_bounds_m
+            offset = float(np.clip(self.model.radius_offset + np.median(self.radius_samples), lo, hi))
+            self.radius_samples = []
+            self.model = replace(self.model, radius_offset=offset)
             self.fitter.model = self.model
 
     def _redetect(self, frames: Sequence[np.ndarray]) -> Optional[tuple[np.ndarray, float]]:
@@ -1385,6 +1426,34 @@ def measure_forearm_length(ev: "FrameEvidence", cameras: Sequence[Camera], model
     return float(np.median(out))
 
 
+def measure_radius_offset(ev: "FrameEvidence", cameras: Sequence[Camera], model: LimbModel, pose: np.ndarray,
+                          config: LimbFitConfig) -> Optional[float]:
+    """How much thicker the limb looks than the model at ``pose`` (metres to add to every radius), or None.
+
+    Along each cone side's normal, in every view, the limb probability's
+    edge is refined by the colour edge next to it (as in the fine fit,
+    :func:`local_colour_edges`); its offset from the model's contour, over
+    the image motion of that contour point per metre of radius, is the
+    point's radius difference.  The median over the points of all views
+    (both sides of every cone, so a pose off to one side cancels) is the
+    frame's measure; None with fewer than ``radius_min_points`` points.
+    """
+    n = config.points_per_cone
+    S = 2 * n * len(model.cones)
+    uv, nrm = contour_points_views(model, pose[None], cameras, n)
+    wider, _ = contour_points_views(replace(model, radius_offset=model.radius_offset + 1e-3), pose[None], cameras, n)
+    px_per_m = np.sum((wider[:, 0, :S] - uv[:, 0, :S]) * nrm[:, 0, :S], axis=-1) / 1e-3  # (V, S)
+    out = []
+    for v in range(len(cameras)):
+        p, nv = ev.local(v, uv[v, 0, :S]), nrm[v, 0, :S]
+        off, _ = edge_offsets(ev.prob[v], p, nv, config.radius_search_px, config.window_px, config.min_contrast)
+        off = local_colour_edges(ev.colour[v], p, nv, off, config)
+        ok = np.isfinite(off) & (px_per_m[v] > 1.0)
+        out.append(off[ok] / px_per_m[v][ok])
+    found = np.concatenate(out)
+    return float(np.median(found)) if len(found) >= config.radius_min_points else None
+
+
 def initial_poses(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: Optional[LimbFitConfig] = None) -> list[np.ndarray]:
     """Coarse poses (3, 3) of every candidate limb of :func:`limb_candidates_from_maps` (see :func:`initial_pose`)."""
     ratio = INIT_HAND_RATIOS[len(INIT_HAND_RATIOS) // 2]
@@ -1505,6 +1574,16 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
     model = LimbModel(float(np.median(np.linalg.norm(poses[:, 1] - poses[:, 0], axis=1))),
                       float(np.median(np.linalg.norm(poses[:, 2] - poses[:, 1], axis=1))))
     fitter = LimbFitter(cameras, model, replace(config, motion_sigma_m=0.3))
+    if config.radius_every > 0:  # the limb's thickness: measured on the first frames, refitted, measured again
+        lo, hi = config.radius_bounds_m
+        for _ in range(config.radius_init_rounds):
+            found = [d for maps, pose in zip(map_seq, poses)
+                     if (d := measure_radius_offset(maps, cameras, fitter.model, pose, config)) is not None]
+            if not found:
+                break
+            fitter.model = replace(fitter.model, radius_offset=float(np.clip(fitter.model.radius_offset + np.median(found), lo, hi)))
+            poses = np.stack([fitter.fit(maps, pose, pose) for maps, pose in zip(map_seq, poses)])
+        model = fitter.model
     pose = fitter.fit(map_seq[0], poses[0], poses[0])
     return pose, model
 
@@ -1593,7 +1672,7 @@ def track_backwards(frame_source: Callable[[int], Sequence[np.ndarray]], cameras
                     stop: int) -> Iterator[tuple[int, np.ndarray, float]]:
     """Track from ``pose`` at frame ``frm`` backwards through frames ``frm - 1`` down to ``stop``, the lengths fixed;
     yields (frame, pose, separation) per frame."""
-    back = LimbTracker(cameras, model, pose, evidence, replace(config, length_frames=0))
+    back = LimbTracker(cameras, model, pose, evidence, replace(config, length_frames=0, radius_every=0))
     for f in range(frm - 1, stop - 1, -1):
         yield f, back.step(frame_source(f)), back.last_score
 
