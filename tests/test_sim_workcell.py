@@ -137,6 +137,29 @@ def test_persons_differ_and_teachers_are_regular(population):
     assert np.mean(offsets_o) > np.mean(offsets_t)
 
 
+def test_persons_differ_in_build_and_the_render_shows_it():
+    """Each person's limb thickness is theirs (repeatable, 0.85-1.2, not the same for all); a limb 15 % thicker is
+    rendered 8-25 % wider across the forearm (the antialiased rim adds the same to both)."""
+    from core.sim.workcell_motion import person_style
+    from core.sim.workcell_render import CameraRenderer
+
+    k = [person_style(f"p{i}", 1).thickness for i in range(1, 9)]
+    assert all(0.85 <= v <= 1.2 for v in k) and np.ptp(k) > 0.1
+    assert person_style("p3", 1).thickness == person_style("p3", 1).thickness
+    sim = simulate_sequence(1, "p3", "test", 20, video=False)
+    cam = sim.cameras[0]
+    joints = sim.truth[10]
+    widths = {}
+    mid = 0.5 * (joints[0] + joints[1])
+    a = cam.project(joints[1]) - cam.project(joints[0])
+    across = cam.project(mid) + (np.arange(-60, 61) * 0.25)[:, None] * np.array([-a[1], a[0]]) / np.linalg.norm(a)
+    for thickness in (1.0, 1.15):
+        img = CameraRenderer(cam, 3, thickness).frame(joints, sim.shoulder[10], 1.0).astype(float)
+        b, g, r = (np.array([img[int(round(y)), int(round(x)), c] for x, y in across]) for c in range(3))
+        widths[thickness] = 0.25 * np.sum((r > g + 10) & (g + 10 > b + 20))  # skin-coloured pixels across the forearm
+    assert 1.08 < widths[1.15] / widths[1.0] < 1.25
+
+
 def test_tracking_noise_and_gaps():
     sim = simulate_sequence(5, "p3", "test", 400, video=False)
     err = np.linalg.norm(sim.limb.wrist - sim.truth[:, 1], axis=1)
