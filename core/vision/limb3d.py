@@ -1574,15 +1574,24 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
     model = LimbModel(float(np.median(np.linalg.norm(poses[:, 1] - poses[:, 0], axis=1))),
                       float(np.median(np.linalg.norm(poses[:, 2] - poses[:, 1], axis=1))))
     fitter = LimbFitter(cameras, model, replace(config, motion_sigma_m=0.3))
-    if config.radius_every > 0:  # the limb's thickness: measured on the first frames, refitted, measured again
+    if config.radius_every > 0:
+        # the limb's thickness: measured on the first frames and refitted, kept where the refits explain those
+        # frames better (region energy, as for the lengths): measured on a coarse start that is off, the
+        # side edges can ask for any thickness
         lo, hi = config.radius_bounds_m
+        energy = float(np.mean([fitter.energies(maps, pose[None])[0] for maps, pose in zip(map_seq, poses)]))
         for _ in range(config.radius_init_rounds):
             found = [d for maps, pose in zip(map_seq, poses)
                      if (d := measure_radius_offset(maps, cameras, fitter.model, pose, config)) is not None]
             if not found:
                 break
-            fitter.model = replace(fitter.model, radius_offset=float(np.clip(fitter.model.radius_offset + np.median(found), lo, hi)))
-            poses = np.stack([fitter.fit(maps, pose, pose) for maps, pose in zip(map_seq, poses)])
+            trial = LimbFitter(cameras, replace(fitter.model, radius_offset=float(np.clip(
+                fitter.model.radius_offset + np.median(found), lo, hi))), fitter.cfg)
+            refits = np.stack([trial.fit(maps, pose, pose) for maps, pose in zip(map_seq, poses)])
+            e = float(np.mean([trial.energies(maps, pose[None])[0] for maps, pose in zip(map_seq, refits)]))
+            if e < energy:
+                break
+            fitter, poses, energy = trial, refits, e
         model = fitter.model
     pose = fitter.fit(map_seq[0], poses[0], poses[0])
     return pose, model
