@@ -208,6 +208,9 @@ def test_frames_before_a_re_detection_are_tracked_back_from_it(clip):
 def test_bad_frame_count_is_refused():
     with pytest.raises(ValueError, match="n_frames"):
         L.track_limb(lambda f: [], [], 0)
+    for bad in ({"radius_batch": 0}, {"radius_every": -1}, {"radius_bounds_m": (0.002, 0.01)}):
+        with pytest.raises(ValueError, match="radius_"):
+            L.track_limb(lambda f: [], [], 10, config=L.LimbFitConfig(**bad))
 
 
 def test_track_starts_where_the_limb_is_first_found(clip):

@@ -1626,6 +1626,11 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
     cfg = config or LimbFitConfig()
     if n_frames < 1:
         raise ValueError(f"track_limb: n_frames must be >= 1, got {n_frames}")
+    lo, hi = cfg.radius_bounds_m
+    if cfg.radius_every < 0 or cfg.radius_batch < 1 or cfg.radius_init_rounds < 0 or not lo <= 0.0 <= hi:
+        raise ValueError(f"LimbFitConfig: radius_every >= 0, radius_batch >= 1, radius_init_rounds >= 0 and "
+                         f"radius_bounds_m (low <= 0 <= high) needed, got {cfg.radius_every}, {cfg.radius_batch}, "
+                         f"{cfg.radius_init_rounds}, {cfg.radius_bounds_m}")
     if evidence is None:
         evidence = LimbEvidence.learn(frame_source, n_frames, cfg)
     # the coarse initialisation needs a frame where the limb is one clean blob in every view (not merged
