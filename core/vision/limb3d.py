@@ -205,6 +205,13 @@ class LimbFitConfig:
     min_observed_share: float = 0.0  # a fit seeing fewer contour edges than this holds the last pose (0: off; 0.25 with distractors)
     distractor_pad_px: int = 4  # a distractor's blob grown by this when blanked (its soft rim)
 
+    def __post_init__(self) -> None:
+        lo, hi = self.radius_bounds_m
+        if self.radius_every < 0 or self.radius_batch < 1 or self.radius_init_rounds < 0 or not lo <= 0.0 <= hi:
+            raise ValueError(f"LimbFitConfig: radius_every >= 0, radius_batch >= 1, radius_init_rounds >= 0 and "
+                             f"radius_bounds_m (low <= 0 <= high) needed, got {self.radius_every}, {self.radius_batch}, "
+                             f"{self.radius_init_rounds}, {self.radius_bounds_m}")
+
 
 def _sum3(x: np.ndarray) -> np.ndarray:
     """The sum over a last axis of three channels, as ``x.sum(-1)`` adds them (a reduction over a
@@ -1244,10 +1251,8 @@ class LimbTracker:
             return
         self.radius_samples.append(d)
         if len(self.radius_samples) >= self.config.radius_batch:
-            lo, hi = self.config.radius_bounds_m
-            offset = float(np.clip(self.model.radius_offset + np.median(self.radius_samples), lo, hi))
+            self.model = corrected_radius(self.model, self.radius_samples, self.config)
             self.radius_samples = []
-            self.model = replace(self.model, radius_offset=offset)
             self.fitter.model = self.model
 
     def _redetect(self, frames: Sequence[np.ndarray]) -> Optional[tuple[np.ndarray, float]]:
@@ -1454,6 +1459,13 @@ def measure_radius_offset(ev: "FrameEvidence", cameras: Sequence[Camera], model:
     return float(np.median(found)) if len(found) >= config.radius_min_points else None
 
 
+def corrected_radius(model: LimbModel, differences: Sequence[float], config: LimbFitConfig) -> LimbModel:
+    """The model with its radius offset moved by the median of measured ``differences``
+    (:func:`measure_radius_offset`), within ``radius_bounds_m``."""
+    lo, hi = config.radius_bounds_m
+    return replace(model, radius_offset=float(np.clip(model.radius_offset + np.median(differences), lo, hi)))
+
+
 def initial_poses(maps: Sequence[np.ndarray], cameras: Sequence[Camera], config: Optional[LimbFitConfig] = None) -> list[np.ndarray]:
     """Coarse poses (3, 3) of every candidate limb of :func:`limb_candidates_from_maps` (see :func:`initial_pose`)."""
     ratio = INIT_HAND_RATIOS[len(INIT_HAND_RATIOS) // 2]
@@ -1578,17 +1590,18 @@ def refine_initial_pose(frames: Sequence[Sequence[np.ndarray]], cameras: Sequenc
         # the limb's thickness: measured on the first frames and refitted, kept where the refits explain those
         # frames better (region energy, as for the lengths): measured on a coarse start that is off, the
         # side edges can ask for any thickness
-        lo, hi = config.radius_bounds_m
-        energy = float(np.mean([fitter.energies(maps, pose[None])[0] for maps, pose in zip(map_seq, poses)]))
+        def mean_energy(f: LimbFitter, fitted: np.ndarray) -> float:
+            return float(np.mean([f.energies(maps, pose[None])[0] for maps, pose in zip(map_seq, fitted)]))
+
+        energy = mean_energy(fitter, poses)
         for _ in range(config.radius_init_rounds):
             found = [d for maps, pose in zip(map_seq, poses)
                      if (d := measure_radius_offset(maps, cameras, fitter.model, pose, config)) is not None]
             if not found:
                 break
-            trial = LimbFitter(cameras, replace(fitter.model, radius_offset=float(np.clip(
-                fitter.model.radius_offset + np.median(found), lo, hi))), fitter.cfg)
+            trial = LimbFitter(cameras, corrected_radius(fitter.model, found, config), fitter.cfg)
             refits = np.stack([trial.fit(maps, pose, pose) for maps, pose in zip(map_seq, poses)])
-            e = float(np.mean([trial.energies(maps, pose[None])[0] for maps, pose in zip(map_seq, refits)]))
+            e = mean_energy(trial, refits)
             if e < energy:
                 break
             fitter, poses, energy = trial, refits, e
@@ -1626,11 +1639,6 @@ def track_limb(frame_source: Callable[[int], Sequence[np.ndarray]], cameras: Seq
     cfg = config or LimbFitConfig()
     if n_frames < 1:
         raise ValueError(f"track_limb: n_frames must be >= 1, got {n_frames}")
-    lo, hi = cfg.radius_bounds_m
-    if cfg.radius_every < 0 or cfg.radius_batch < 1 or cfg.radius_init_rounds < 0 or not lo <= 0.0 <= hi:
-        raise ValueError(f"LimbFitConfig: radius_every >= 0, radius_batch >= 1, radius_init_rounds >= 0 and "
-                         f"radius_bounds_m (low <= 0 <= high) needed, got {cfg.radius_every}, {cfg.radius_batch}, "
-                         f"{cfg.radius_init_rounds}, {cfg.radius_bounds_m}")
     if evidence is None:
         evidence = LimbEvidence.learn(frame_source, n_frames, cfg)
     # the coarse initialisation needs a frame where the limb is one clean blob in every view (not merged
